@@ -126,7 +126,9 @@ def axial_crlb(signals: dict, sensor, sensor_period_s: float, steady_fraction: f
     ``crlb_std_m`` (constant axial position), ``crlb_std_breathing_m`` (peak bound of
     a sinusoid at ``frequency_hz``, if given), ``f_lat_rms_N`` and ``f_axial_rms_N``
     (port force across / along the shaft, rms over the window),
-    ``f_lat_needed_N`` (the rms lateral force for ``target_std_m``). Bounds and
+    ``f_lat_needed_N`` (the rms lateral force for ``target_std_m``, constant position),
+    ``f_lat_needed_breathing_N`` (the same for the sinusoid: the run's force history
+    scaled until its peak bound is the target). Bounds and
     needed force are None without sensor noise (no bound)."""
     t = np.asarray(signals["t"], float)
     window = steady_mask(t, steady_fraction)
@@ -140,7 +142,7 @@ def axial_crlb(signals: dict, sensor, sensor_period_s: float, steady_fraction: f
                f_lat_rms_N=float(np.sqrt(np.mean(np.sum(f_lat ** 2, axis=1)))),
                f_axial_rms_N=float(np.sqrt(np.mean(f_ax ** 2))),
                sigma_m_Nm=None, info_per_row=None, info_total=0.0, crlb_std_m=None,
-               crlb_std_breathing_m=None, f_lat_needed_N=None)
+               crlb_std_breathing_m=None, f_lat_needed_N=None, f_lat_needed_breathing_N=None)
     sigma_m = moment_noise_std(sensor)
     if sigma_m is None:
         return out
@@ -161,6 +163,8 @@ def axial_crlb(signals: dict, sensor, sensor_period_s: float, steady_fraction: f
         J = weight * (phi * info[:, None]).T @ phi
         var = np.einsum("ki,ij,kj->k", phi, np.linalg.inv(J), phi)
         out["crlb_std_breathing_m"] = float(np.sqrt(np.max(var)))
+        # the bound scales as 1 / force: the run's force history scaled to reach the target
+        out["f_lat_needed_breathing_N"] = out["f_lat_rms_N"] * out["crlb_std_breathing_m"] / target_std_m
     return out
 
 
@@ -196,15 +200,18 @@ def table(scenario_file: str = "compare_sine.yaml", rows=TABLE_ROWS, duration_s:
 
 def format_table(rows: list[dict]) -> str:
     """A Markdown table of :func:`table`'s rows."""
-    lines = ["| controller | noise x Gamma | rms lateral port force (N) | CRLB std, constant "
-             "axial position (mm) | CRLB peak std, 0.25 Hz sinusoid (mm) | lateral force "
-             "for 0.1 mm (N) | sensor samples | measured steady peak abs(x_rcm - x_trocar) (mm) |",
-             "|---|---|---|---|---|---|---|---|"]
+    b = rows[0]["target_std_m"] * 1e3 if rows else 0.1
+    lines = ["| controller | noise (x Gamma) | rms lateral port force (N) | CRLB std, constant "
+             "axial position (mm) | CRLB peak std, sinusoid at the trocar's frequency (mm) | "
+             f"rms lateral force for {b:g} mm, constant (N) | the same, sinusoid (N) | "
+             "sensor samples | the run's steady peak abs(x_rcm - x_trocar) (mm) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
             f"| {r['controller']} | {r['noise_scale']:g} | {r['f_lat_rms_N']:.4f} | "
             f"{r['crlb_std_m'] * 1e3:.3f} | {r['crlb_std_breathing_m'] * 1e3:.3f} | "
-            f"{r['f_lat_needed_N']:.4f} | {r['n_samples']} | {r['rcm_axial_err_peak_m'] * 1e3:.2f} |")
+            f"{r['f_lat_needed_N']:.3f} | {r['f_lat_needed_breathing_N']:.3f} | "
+            f"{r['n_samples']} | {r['rcm_axial_err_peak_m'] * 1e3:.2f} |")
     return "\n".join(lines)
 
 
