@@ -125,7 +125,7 @@ def axial_crlb(signals: dict, sensor, sensor_period_s: float, steady_fraction: f
     (torque stds), ``info_per_row`` (1/m^2, the window's rows), ``info_total``,
     ``crlb_std_m`` (constant axial position), ``crlb_std_breathing_m`` (peak bound of
     a sinusoid at ``frequency_hz``, if given), ``f_lat_rms_N`` and ``f_axial_rms_N``
-    (port force across / along the shaft, rms over the window),
+    (port force across / along the shaft, rms over the window), ``f_lat_peak_N``,
     ``f_lat_needed_N`` (the rms lateral force for ``target_std_m``, constant position),
     ``f_lat_needed_breathing_N`` (the same for the sinusoid: the run's force history
     scaled until its peak bound is the target). Bounds and
@@ -140,6 +140,7 @@ def axial_crlb(signals: dict, sensor, sensor_period_s: float, steady_fraction: f
     n_samples = sensor_sample_count(t[window][0], t[window][-1], sensor_period_s)
     out = dict(n_samples=n_samples, target_std_m=target_std_m,
                f_lat_rms_N=float(np.sqrt(np.mean(np.sum(f_lat ** 2, axis=1)))),
+               f_lat_peak_N=float(np.max(np.linalg.norm(f_lat, axis=1))),
                f_axial_rms_N=float(np.sqrt(np.mean(f_ax ** 2))),
                sigma_m_Nm=None, info_per_row=None, info_total=0.0, crlb_std_m=None,
                crlb_std_breathing_m=None, f_lat_needed_N=None, f_lat_needed_breathing_N=None)
@@ -215,9 +216,25 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def format_scaled(rows: list[dict], peak_N: float = 0.05) -> str:
+    """A Markdown table: each run's bounds with its lateral-force history scaled to a
+    steady peak of ``peak_N`` (the bound is inversely proportional to the force)."""
+    lines = [f"| controller | noise (x Gamma) | steady peak lateral force (N) | CRLB std at "
+             f"{peak_N:g} N peak, constant (mm) | the same, sinusoid (mm) |",
+             "|---|---|---|---|---|"]
+    for r in rows:
+        k = r["f_lat_peak_N"] / peak_N
+        lines.append(f"| {r['controller']} | {r['noise_scale']:g} | {r['f_lat_peak_N']:.4f} | "
+                     f"{r['crlb_std_m'] * k * 1e3:.3f} | {r['crlb_std_breathing_m'] * k * 1e3:.3f} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
-    """Print the table of docs/axial_observability.md (four 16 s runs)."""
-    print(format_table(table()))
+    """Print the tables of docs/axial_observability.md (four 16 s runs)."""
+    rows = table()
+    print(format_table(rows))
+    print()
+    print(format_scaled(rows))
 
 
 if __name__ == "__main__":
