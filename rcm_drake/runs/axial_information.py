@@ -6,8 +6,9 @@ Set-up: the tip is held, the port is frictionless (``environment.seal_damping = 
 The wall's force on the shaft (rcm_drake.plant.abdominal_wall.wall_force) is
 ``f = P (K (p_T - p_C) + B P (v_T - v_C))`` with n the unit shaft axis, P = I - n n^T
 and C = x_ee + s n the shaft point nearest the trocar centre T. Write
-``p_T = x_ee + s n + d`` with d _|_ n: then ``p_T - p_C = d`` and f depends on the
-lateral offset d only, never on s.
+``p_T = x_ee + s n + d`` with d _|_ n: then ``p_T - p_C = d`` and, since
+``P (v_T - v_C) = P d(d)/dt`` (v_C = v_ee + s w x n is the rate of the shaft point at
+C), ``f = P (K d + B P d(d)/dt)`` depends on the lateral offset d(t) only, never on s.
 
 (a) Force channel: the sensor's force reading (the weld reaction) is f plus gravity
     and inertia of the payload, none of which depend on s: its Fisher information
