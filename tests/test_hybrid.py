@@ -10,6 +10,7 @@ from rcm_drake.control.laws.admittance import AdmittanceLaw
 from rcm_drake.control.laws.hybrid import HybridConfig, HybridLaw, hybrid_velocity
 from rcm_drake.control.laws.interface import LAW_INPUTS
 from rcm_drake.control.laws.oracle import OracleConfig, OracleLaw
+from rcm_drake.control.observer import OBSERVER_STATUS_NAMES
 from rcm_drake.runs import metrics as M
 from rcm_drake.runs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
@@ -24,7 +25,7 @@ INPUTS = dict(
     v_trocar_measured_W=np.array([0.01, -0.002, 0.003]))
 OBS = dict(x_trocar_hat_W=np.array([0.5515, 0.0015, 0.2985]),
            v_trocar_hat_W=np.array([0.012, 0.001, -0.004]), x_excitation_W=np.array([8e-6, -5e-6, 1e-6]),
-           v_excitation_W=np.array([1e-4, 3e-4, 0.0]), observer_status=np.zeros(7))
+           v_excitation_W=np.array([1e-4, 3e-4, 0.0]), observer_status=np.zeros(len(OBSERVER_STATUS_NAMES)))
 
 
 def _eval(system, values):
@@ -60,7 +61,9 @@ def test_hybrid_law_block_gives_its_equation(var):
         OBS["v_trocar_hat_W"], OBS["x_excitation_W"], OBS["v_excitation_W"], var[0], var[1],
         0.1, config), rtol=1e-12)
     # a force rejected as an outlier: the admittance term is left out
-    rejected = dict(OBS, observer_status=np.array([0, 0, 0, 0, 0, 0, 1.0]))
+    status = np.zeros(len(OBSERVER_STATUS_NAMES))
+    status[OBSERVER_STATUS_NAMES.index("rejected")] = 1.0
+    rejected = dict(OBS, observer_status=status)
     v_rej = _eval(law, {**INPUTS, **rejected, "trocar_position_variance": np.array(var)})
     n = INPUTS["d_ins_W"] / np.linalg.norm(INPUTS["d_ins_W"])
     fl = INPUTS["f_rcm_hat_W"] - (INPUTS["f_rcm_hat_W"] @ n) * n

@@ -81,6 +81,16 @@ stiffness is taken only once its standard error is below ``max_relative_std`` of
 (and after one forgetting time of data); otherwise it holds. The axial position has a weak prior
 (``axial_prior_m``) about the registered start, which bounds its covariance when
 gamma_hat says nothing.
+
+Tracker fusion (``tracker_fusion: axial``). Along the shaft the F/T sensor is nearly
+blind (docs/axial_observability.md: the lateral force does not depend on where along
+the shaft the trocar is, and the moment arm needs forces far above what the hybrid law
+leaves). An external tracker (optical markers on the trocar, ``tracker:``: latency,
+frame period, noise) supplies that one direction: each new frame is the scalar
+measurement ``n . x_m = n^T [I, -age I, age^2/2 I] s`` (:func:`tracker_axial_measurement`,
+``age`` = latency + time since the frame), variance the tracker's noise squared. Only
+the axial component is fused: laterally the wall force is three orders of magnitude
+more informative, and a tracker's registration error would only bias it.
 """
 
 import math
@@ -90,14 +100,14 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from rcm_drake.config_checks import bad, in_range, nonneg, positive
+from rcm_drake.config_checks import bad, in_range, nonneg, one_of, positive
 from rcm_drake.control.laws.interface import declare_law_inputs
 from rcm_drake.sensing.sensor_model import lowpass_alpha
 
 __all__ = [
     "ObserverConfig", "validate_observer_config", "TrocarObserver", "OBSERVER_STATUS_NAMES",
     "ca_model", "kf_update_scalar", "kf_predict", "kf_update", "innovation_nis", "lateral_basis",
-    "force_measurement",
+    "force_measurement", "tracker_axial_measurement", "tracker_frame", "TRACKER_FUSION",
     "excitation", "butterworth_highpass_sos", "sos_step", "iv_rls_step", "dynamic_stiffness",
 ]
 
@@ -117,6 +127,10 @@ class ObserverConfig:
     #: Trocar jerk PSD of the constant-acceleration model (m^2/s^5): bandwidth
     #: (q K^2 / (sigma_f^2 T))^(1/6), ~30 rad/s at the defaults.
     jerk_psd: float = 4.0e-4
+    #: The jerk PSD along the shaft axis (m^2/s^5; 0: ``jerk_psd``). Along the shaft only
+    #: a tracker (or gamma_hat) measures the trocar, much more coarsely than the wall
+    #: force does across it: a smaller PSD there trades lag for noise.
+    axial_jerk_psd: float = 0.0
     #: Initial standard deviations of the trocar position (m), velocity (m/s) and
     #: acceleration (m/s^2).
     initial_position_std_m: float = 0.001
@@ -156,6 +170,13 @@ class ObserverConfig:
     axial_gamma_tolerance: float = 0.1
     #: A new wall estimate is taken once its standard error is below this fraction.
     max_relative_std: float = 0.15
+    #: An external trocar tracker (optical markers, ``tracker:``) fused into the filter
+    #: along the shaft, the direction the F/T sensor cannot see: ``none`` | ``axial``.
+    #: Its latency, frame period and noise are the tracker's (scenario ``tracker:``).
+    tracker_fusion: str = "none"
+    #: Floor of the tracker's assumed noise standard deviation (m): a perfect tracker
+    #: still gets a finite measurement variance.
+    tracker_noise_floor_m: float = 1.0e-6
     #: Clamp of the wall estimate.
     K_min: float = 50.0
     K_max: float = 20000.0
@@ -169,9 +190,12 @@ def validate_observer_config(c: ObserverConfig, where: str) -> None:
                  "hold_velocity_tau_s",
                  "axial_noise_Nm", "axial_min_force_N", "excitation_hz", "highpass_hz",
                  "forgetting_s", "detector_tau_s", "min_response_N", "K_min", "K_max", "B_max",
-                 "max_relative_std", "axial_prior_m", "innovation_gate", "axial_gamma_tolerance"):
+                 "max_relative_std", "axial_prior_m", "innovation_gate", "axial_gamma_tolerance",
+                 "tracker_noise_floor_m"):
         positive(f"{where}.{name}", getattr(c, name))
+    one_of(f"{where}.tracker_fusion", c.tracker_fusion, TRACKER_FUSION)
     nonneg(f"{where}.B_env_initial", c.B_env_initial)
+    nonneg(f"{where}.axial_jerk_psd", c.axial_jerk_psd)
     in_range(f"{where}.case2_noise_factor", c.case2_noise_factor, 1.0, 1e3)
     in_range(f"{where}.max_reject_s", c.max_reject_s, 0.0, 1.0, "s")
     in_range(f"{where}.excitation_amplitude_m", c.excitation_amplitude_m, 0.0, 0.001, "m")
@@ -183,6 +207,10 @@ def validate_observer_config(c: ObserverConfig, where: str) -> None:
     if not c.highpass_hz < c.excitation_hz:
         bad(f"{where}.highpass_hz", c.highpass_hz,
             f"a frequency below excitation_hz ({c.excitation_hz})")
+
+
+#: Allowed values of ``ObserverConfig.tracker_fusion``.
+TRACKER_FUSION = ("none", "axial")
 
 
 # --------------------------------------------------------------------------------------
@@ -260,6 +288,28 @@ def force_measurement(f_W, x_c, v_c, E, K, B, tau=0.0):
     return y, H
 
 
+def tracker_axial_measurement(x_m, n, age: float):
+    """The tracker's position along the shaft as a measurement of the trocar state:
+    ``(y, h)`` with ``y = n . x_m`` and ``h = n^T [I, -age I, age^2/2 I]`` (9), so that
+    ``y = h . [x_T; v_T; a_T]`` for a frame taken ``age`` seconds ago (its latency plus
+    the time since the frame): ``x_T(t - age) = x_T - age v_T + age^2/2 a_T`` in the
+    constant-acceleration model."""
+    n = np.asarray(n, float)
+    return float(n @ np.asarray(x_m, float)), np.concatenate((n, -age * n, 0.5 * age * age * n))
+
+
+def tracker_frame(t: float, period: float, steps: int) -> tuple[int, float]:
+    """(index, time) of the tracker frame a discrete update at ``t`` reads, for frames
+    every ``steps`` control periods held by a ZeroOrderHold (a frame taken at the same
+    instant is not seen yet: index -1 before the first); with ``steps`` 1 (no hold) the
+    current sample, index ``round(t / period)``."""
+    if steps <= 1:
+        return int(round(t / period)), t
+    frame = steps * period
+    j = math.ceil(t / frame - 1e-9) - 1
+    return j, j * frame
+
+
 def excitation(t: float, amplitude: float, omega: float, E):
     """(x_exc, v_exc): the circular excitation ``a (cos(w t) e1 + sin(w t) e2)`` and its
     rate (3 each, world; E's slow rotation with the shaft neglected in the rate)."""
@@ -320,6 +370,7 @@ OBSERVER_STATUS_NAMES = (
     "response_N",  # the detector's demodulated force amplitude at the excitation (N)
     "axial_measured",  # 1: this step used gamma_hat for the axial position
     "rejected",  # 1: this step's force was rejected as an outlier (innovation gate)
+    "tracker_fused",  # 1: this step fused a new tracker frame (along the shaft)
 )
 
 
@@ -339,10 +390,11 @@ class TrocarObserver(LeafSystem):
 
     Inputs (the law interface, :data:`~rcm_drake.control.laws.interface.LAW_INPUTS`;
     it reads ``f_rcm_hat_W``, ``d_ins_W``, ``x_ee_W``, ``eta``, ``case``,
-    ``gamma_hat``, ``lateral_force``, ``estimate_held``).
+    ``gamma_hat``, ``lateral_force``, ``estimate_held``; with ``tracker_fusion:
+    axial`` also ``x_trocar_measured_W``, and ``reads_tracker`` is True).
     Outputs (from the state, so they break algebraic loops; world frame):
     ``x_trocar_hat_W`` (3, m), ``v_trocar_hat_W`` (3, m/s), ``a_trocar_hat_W`` (3),
-    ``K_env_hat`` (1, N/m), ``B_env_hat`` (1, N s/m), ``observer_status`` (7,
+    ``K_env_hat`` (1, N/m), ``B_env_hat`` (1, N s/m), ``observer_status`` (8,
     :data:`OBSERVER_STATUS_NAMES`); ``trocar_position_variance`` (2, m^2: the mean
     lateral variance and the axial one, about the current shaft axis from
     ``d_ins_W``); and, from the time and ``d_ins_W``: ``x_excitation_W``,
@@ -355,16 +407,28 @@ class TrocarObserver(LeafSystem):
     low-passed x_c (3), x_c and f at the (re)start (3 + 3), the number of
     forces rejected in a row (1), the last case and the samples left of the blackout
     after a case switch (2), the samples since the (re)start (1; 0: restart at the next
-    finite sample)), ``status`` (7).
+    finite sample)), ``status`` (8), ``tracker_frame`` (1: the last tracker frame fused,
+    -1 before the first).
     """
 
     def __init__(self, config: ObserverConfig, x_T0_W, n0_W, period: float,
-                 force_filter_hz: float = 0.0):
+                 force_filter_hz: float = 0.0, tracker=None):
         super().__init__()
         validate_observer_config(config, "observer")
         c = self.config = config
         self.period = T = float(period)
+        # the tracker fused along the shaft: its latency, frame steps and variance
+        self.reads_tracker = c.tracker_fusion != "none"
+        if self.reads_tracker:
+            from rcm_drake.sensing.trocar_tracker import TrackerConfig, frame_steps
+            tracker = tracker if tracker is not None else TrackerConfig()
+            self._trk_latency = float(tracker.latency_s)
+            self._trk_steps = frame_steps(tracker, T)
+            self._trk_r = max(float(tracker.position_noise_m), c.tracker_noise_floor_m) ** 2
         self._F, self._Q = ca_model(T, c.jerk_psd)
+        # along the shaft: Q + (q_ax / q - 1) kron(Q1, n n^T) (the model is linear in q)
+        q_ax = c.axial_jerk_psd or c.jerk_psd
+        self._Q1_axial_delta = (q_ax / c.jerk_psd - 1.0) * ca_model(T, c.jerk_psd)[1][::3, ::3]
         self._omega = 2 * math.pi * c.excitation_hz
         self._sos = butterworth_highpass_sos(c.highpass_hz, T, 2 * _N_SOS)
         self._lam = math.exp(-T / c.forgetting_s)
@@ -399,7 +463,7 @@ class TrocarObserver(LeafSystem):
         ports = declare_law_inputs(self)
         self._in = {name: ports[name] for name in
                     ("f_rcm_hat_W", "d_ins_W", "x_ee_W", "eta", "case", "gamma_hat",
-                     "estimate_held", "lateral_force")}
+                     "estimate_held", "lateral_force", "x_trocar_measured_W")}
         s0 = np.concatenate((self._x_T0, np.zeros(6)))
         P0 = np.diag([c.initial_position_std_m**2] * 3 + [c.initial_velocity_std_m_s**2] * 3
                      + [c.initial_acceleration_std_m_s2**2] * 3)
@@ -411,6 +475,7 @@ class TrocarObserver(LeafSystem):
         self._nf = _N_SOS * 2 * 3
         self._filters = self.DeclareDiscreteState(BasicVector(np.zeros(2 * self._nf + 13)))
         self._status = self.DeclareDiscreteState(BasicVector(np.zeros(len(OBSERVER_STATUS_NAMES))))
+        self._frame = self.DeclareDiscreteState(BasicVector([-1.0]))  # last tracker frame fused
         self.DeclarePeriodicDiscreteUpdateEvent(T, 0.0, self._update)
 
         xd = {self.xd_ticket()}
@@ -501,6 +566,25 @@ class TrocarObserver(LeafSystem):
                 status[1] = 1.0
         return sums, K, B
 
+    def _fuse_tracker(self, context, s, P, n, status):
+        """A new tracker frame, if there is one, as a measurement along the shaft axis n
+        (:func:`tracker_axial_measurement`); returns (s, P, index of the last frame
+        fused). A non-finite frame or one beyond the innovation gate is skipped."""
+        last = context.get_discrete_state(self._frame).value()[0]
+        t = context.get_time()
+        j, t_frame = tracker_frame(t, self.period, self._trk_steps)
+        if j < 0 or j <= last:
+            return s, P, last
+        x_m = self._in["x_trocar_measured_W"].Eval(context)
+        if not np.all(np.isfinite(x_m)):
+            return s, P, float(j)
+        y, h = tracker_axial_measurement(x_m, n, self._trk_latency + t - t_frame)
+        S = float(h @ P @ h) + self._trk_r
+        if (y - float(h @ s)) ** 2 / S <= self.config.innovation_gate:
+            s, P = kf_update_scalar(s, P, y, h, self._trk_r)
+            status[OBSERVER_STATUS_NAMES.index("tracker_fused")] = 1.0
+        return s, P, float(j)
+
     def _update(self, context, discrete_state):
         c = self.config
         s_old = context.get_discrete_state(self._trocar).value()
@@ -525,7 +609,10 @@ class TrocarObserver(LeafSystem):
         finite = (n is not None and held == 0.0 and math.isfinite(eta) and case in (1.0, 2.0)
                   and np.all(np.isfinite(f)) and np.all(np.isfinite(x_ee)))
         status = [0.0] * len(OBSERVER_STATUS_NAMES)
-        s, P = kf_predict(s_old, P_old, self._F, self._Q)
+        Q = self._Q
+        if n is not None and self._Q1_axial_delta[0, 0] != 0.0:
+            Q = Q + np.kron(self._Q1_axial_delta, np.outer(n, n))
+        s, P = kf_predict(s_old, P_old, self._F, Q)
         if finite:
             E = lateral_basis(n, self._r_ref)
             x_c = x_ee + eta * d
@@ -594,6 +681,9 @@ class TrocarObserver(LeafSystem):
             D = self._hold_D
             s = D * s
             P = (D[:, None] * P) * D[None, :] + self._hold_Q
+        if self.reads_tracker and n is not None:
+            s, P, frame = self._fuse_tracker(context, s, P, n, status)
+            discrete_state.set_value(self._frame, [frame])
         if n is not None:  # the axial prior: the trocar stays near its registered position
             h = np.zeros(9)
             h[:3] = n

@@ -1,7 +1,8 @@
 """An external trocar tracker (optical markers, as in Sadeghian et al., J Intell Robot
 Syst 2019): the trocar's true position and velocity from the plant, delivered with a
-latency and Gaussian noise. It feeds ``controller: oracle``, the reference row of what
-a measured trocar gives; no other law reads it.
+latency, Gaussian noise and a frame rate. It feeds ``controller: oracle`` (the
+reference row of what a measured trocar gives) and, with ``observer.tracker_fusion:
+axial``, the hybrid law's observer (the one direction the F/T sensor cannot see).
 
 All Drake C++ systems: a MatrixGain picks the trocar's joint velocities (world axes:
 the port frame is world-aligned) out of the plant state, a Multiplexer stacks
@@ -17,6 +18,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import (
     Adder,
     Demultiplexer,
+    ZeroOrderHold,
     DiscreteTimeDelay,
     MatrixGain,
     Multiplexer,
@@ -26,17 +28,25 @@ from pydrake.systems.primitives import (
 
 from rcm_drake.config_checks import bad, in_range, nonneg
 
-__all__ = ["TrackerConfig", "validate_tracker_config", "TrocarTracker"]
+__all__ = ["TrackerConfig", "validate_tracker_config", "frame_steps", "TrocarTracker"]
 
 
 @dataclass
 class TrackerConfig:
-    """The trocar tracker. Defaults: a perfect one (no latency, no noise)."""
+    """The trocar tracker. Defaults: a perfect one (no latency, no noise, a frame every
+    control period)."""
 
     latency_s: float = 0.0  # s, a whole number of control periods
-    position_noise_m: float = 0.0  # per-axis standard deviation per sample (m)
-    velocity_noise_m_s: float = 0.0  # per-axis standard deviation per sample (m/s)
+    position_noise_m: float = 0.0  # per-axis standard deviation per frame (m)
+    velocity_noise_m_s: float = 0.0  # per-axis standard deviation per frame (m/s)
+    #: s between frames, a whole number of control periods (0: every control period).
+    frame_period_s: float = 0.0
     seed: int = 0
+
+
+def frame_steps(config: "TrackerConfig", period: float) -> int:
+    """Control periods per tracker frame (1 when ``frame_period_s`` is 0)."""
+    return max(int(round(config.frame_period_s / period)), 1)
 
 
 def validate_tracker_config(c: TrackerConfig, where: str, period: float | None = None) -> None:
@@ -46,6 +56,12 @@ def validate_tracker_config(c: TrackerConfig, where: str, period: float | None =
         if abs(steps - round(steps)) > 1e-9:
             bad(f"{where}.latency_s", c.latency_s,
                 f"a whole multiple of control_period_s ({period})")
+    in_range(f"{where}.frame_period_s", c.frame_period_s, 0.0, 1.0, "s")
+    if period is not None and c.frame_period_s > 0:
+        steps = c.frame_period_s / period
+        if abs(steps - round(steps)) > 1e-9:
+            bad(f"{where}.frame_period_s", c.frame_period_s,
+                f"0 or a whole multiple of control_period_s ({period})")
     nonneg(f"{where}.position_noise_m", c.position_noise_m)
     nonneg(f"{where}.velocity_noise_m_s", c.velocity_noise_m_s)
     if isinstance(c.seed, bool) or not isinstance(c.seed, int) or c.seed < 0:
@@ -58,12 +74,17 @@ class TrocarTracker(Diagram):
     ``v_trocar_measured_W`` (3, m/s): ``[p; v](t - latency) + noise``, the noise white
     Gaussian, sampled every ``period``. No latency: the measurement is the current
     one (direct feedthrough); latency L: the sample of ``round(L / period)`` periods
-    ago (DiscreteTimeDelay)."""
+    ago (DiscreteTimeDelay). With ``frame_period_s`` > 0 each frame (taken at the
+    multiples of it) is held until the next (ZeroOrderHold): a discrete update at the
+    same instant as a frame still sees the previous one (Drake's simultaneous
+    events), so a frame taken at t_j is first read at t_j + period."""
 
     def __init__(self, station, config: TrackerConfig, period: float):
         Diagram.__init__(self)
         validate_tracker_config(config, "tracker", period)
         self.config = config
+        from rcm_drake.plant.station import port_geometry
+        self._first_frame = np.concatenate((port_geometry(station.config)[0], np.zeros(3)))
         plant = station.plant
         nq = plant.num_positions()
         trocar = station.handles.trocar
@@ -93,6 +114,12 @@ class TrocarTracker(Diagram):
             b.Connect(out, add.get_input_port(0))
             b.Connect(scale.get_output_port(), add.get_input_port(1))
             out = add.get_output_port()
+        k = frame_steps(config, period)
+        self.hold = None
+        if config.frame_period_s > 0 and k > 1:
+            self.hold = hold = b.AddNamedSystem("frames", ZeroOrderHold(k * period, 6))
+            b.Connect(out, hold.get_input_port())
+            out = hold.get_output_port()
         demux = b.AddNamedSystem("split", Demultiplexer([3, 3]))
         b.Connect(out, demux.get_input_port())
         b.ExportInput(p_in.get_input_port(), "trocar_position_W")
@@ -105,7 +132,12 @@ class TrocarTracker(Diagram):
     def seed_context(self, root_context) -> None:
         """Seed the noise from ``config.seed`` in the diagram's context (Drake's
         RandomSource draws from its context's generator; without this each instance
-        takes the next of a process-wide sequence of seeds)."""
+        takes the next of a process-wide sequence of seeds), and start the frame hold
+        at the trocar's registered position at rest (what is read before the frame
+        taken at t = 0 arrives)."""
+        if self.hold is not None:
+            self.hold.SetVectorState(self.hold.GetMyMutableContextFromRoot(root_context),
+                                     self._first_frame)
         if self.random_source is not None:
             sub = self.random_source.GetMyMutableContextFromRoot(root_context)
             self.random_source.SetRandomContext(sub, RandomGenerator(self.config.seed))

@@ -159,11 +159,14 @@ class HybridRcmLaw(Diagram):
         builder.ExportOutput(law.GetOutputPort(LAW_OUTPUT), LAW_OUTPUT)
         builder.BuildInto(self)
         self.blocks = {"observer": observer, "law": law}
+        #: the closed loop connects a trocar tracker when the observer fuses one
+        self.reads_tracker = observer.reads_tracker
 
 
 def make_hybrid_law(scenario, station) -> HybridRcmLaw:
     """Registry entry ``hybrid``: observer (scenario.observer, starting at the trocar's
-    registered position) + hybrid law (scenario.hybrid, gains.K_adm)."""
+    registered position; fusing scenario.tracker when observer.tracker_fusion is set)
+    + hybrid law (scenario.hybrid, gains.K_adm)."""
     from rcm_drake.control.observer import ObserverConfig, TrocarObserver
     from rcm_drake.plant.station import port_geometry
     p_WT, n_W, _, _ = port_geometry(station.config)
@@ -171,5 +174,6 @@ def make_hybrid_law(scenario, station) -> HybridRcmLaw:
     hybrid_config = getattr(scenario, "hybrid", None) or HybridConfig()
     cutoff = scenario.filter.cutoff_hz
     observer = TrocarObserver(observer_config, p_WT, n_W, scenario.control_period_s,
-                              force_filter_hz=cutoff if math.isfinite(cutoff) else 0.0)
+                              force_filter_hz=cutoff if math.isfinite(cutoff) else 0.0,
+                              tracker=getattr(scenario, "tracker", None))
     return HybridRcmLaw(observer, HybridLaw(scenario.gains.K_adm, hybrid_config))
