@@ -1,5 +1,6 @@
 """The controllers side by side (issue 10, part of ``rcm-drake bench``): fixed RCM, the
-paper's admittance, the hybrid law and the oracle, on the ``diagrams/compare_*.yaml``
+paper's admittance, the hybrid law (F/T only, and with an optical tracker fused along
+the shaft: ``hybrid+tracker``) and the oracle, on the ``diagrams/compare_*.yaml``
 scenarios (sine 2 cm p-p at 0.25 Hz, breathing 0.2 Hz at 5 and 15 mm, breathing with a
 cardiac ripple, a K_env step 500 -> 1000 N/m), each at 0, 1 and 3 x ATI Gamma noise
 (with the start-up tare and the sensor model), plus the hybrid law with the stiffness
@@ -8,7 +9,7 @@ guessed wrong by 2 either way and a tip contact during breathing.
 Every figure comes from :func:`rcm_drake.runs.metrics.comparison_metrics`, i.e. from
 the logged signals (true trocar, true port force, true K_env, measured robot), not from
 an observer's belief. Writes ``compare_laws.json``, ``compare_laws.md`` and
-``compare_rcm_error.png`` (the four controllers' RCM error overlaid).
+``compare_rcm_error.png`` (the controllers' RCM error overlaid).
 """
 import json
 import time
@@ -22,10 +23,13 @@ from rcm_drake.runs import metrics as M
 from rcm_drake.runs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 
-__all__ = ["LAWS", "CONDITIONS", "NOISE_LEVELS", "run_one", "compare_laws",
+__all__ = ["LAWS", "CONDITIONS", "NOISE_LEVELS", "law_overrides", "run_one", "compare_laws",
            "comparison_markdown", "run_comparison", "figure_rcm_error"]
 
-LAWS = ("fixed_rcm", "adaptive", "hybrid", "oracle")
+LAWS = ("fixed_rcm", "adaptive", "hybrid", "hybrid+tracker", "oracle")
+#: A row that is a law plus settings: ``hybrid+tracker`` is the hybrid law whose
+#: observer fuses the optical tracker of ``compare_sine_tracked.yaml`` along the shaft.
+TRACKED = "compare_sine_tracked"
 #: (key, scenario file stem, label)
 CONDITIONS = (
     ("sine", "compare_sine", "sine 2 cm p-p, 0.25 Hz"),
@@ -40,11 +44,27 @@ TIP_CONTACT = ("external_forces=[{at: tip, force_W: [0.0, 2.0, 0.0], start_s: 6.
                "end_s: 12.0, ramp_s: 0.1}]")
 
 
+def law_overrides(law: str) -> list:
+    """``--set`` overrides of a row's law: ``controller=<law>``, or for
+    ``hybrid+tracker`` the hybrid law with the observer and tracker settings of
+    ``diagrams/compare_sine_tracked.yaml`` (the one place they are written)."""
+    if law != "hybrid+tracker":
+        return [f"controller={law}"]
+    s = load_scenario(DIAGRAMS_DIR / f"{TRACKED}.yaml")
+    t = s.tracker
+    return ["controller=hybrid", f"observer.tracker_fusion={s.observer.tracker_fusion}",
+            f"observer.axial_jerk_psd={float(s.observer.axial_jerk_psd)}",
+            f"tracker={{latency_s: {t.latency_s}, frame_period_s: {t.frame_period_s}, "
+            f"position_noise_m: {t.position_noise_m}, velocity_noise_m_s: "
+            f"{t.velocity_noise_m_s}, seed: {t.seed}}}"]
+
+
 def run_one(stem: str, controller: str, noise: float, duration: float | None = None,
             extra=()):
-    """One run of a compare scenario: (its comparison metrics, signals, wall s)."""
-    overrides = [f"controller={controller}", f"sensor.noise_scale={float(noise)}",
-                 "output.replay=false"] + list(extra)
+    """One run of a compare scenario: (its comparison metrics, signals, wall s);
+    ``controller`` a law of :data:`LAWS`."""
+    overrides = law_overrides(controller) + [f"sensor.noise_scale={float(noise)}",
+                                             "output.replay=false"] + list(extra)
     if duration is not None:
         overrides.append(f"duration_s={float(duration)}")
     s = load_scenario(DIAGRAMS_DIR / f"{stem}.yaml", overrides)
@@ -126,12 +146,21 @@ def targets(results) -> list:
     out = []
     h1, a1 = _row(results, "sine", "hybrid", 1.0), _row(results, "sine", "adaptive", 1.0)
     h3 = _row(results, "sine", "hybrid", 3.0)
+    ht1 = _row(results, "sine", "hybrid+tracker", 1.0)
     if h1:
         e, f = h1["rcm_error_mm"]["steady_max"], h1["lateral_port_force_N"]["steady_max"]
         out.append(("hybrid, 1 x noise: steady peak trocar-to-axis <= 0.05 mm", f"{e:.4f} mm", e <= 0.05))
         out.append(("hybrid, 1 x noise: steady peak lateral port force <= 0.05 N", f"{f:.4f} N", f <= 0.05))
         o = h1["rcm_point_offset_mm"]["steady_max"]
-        out.append(("hybrid, 1 x noise: steady peak distance x_rcm to trocar <= 0.3 mm", f"{o:.3f} mm", o <= 0.3))
+        out.append(("hybrid (F/T only), 1 x noise: steady peak distance x_rcm to trocar <= 0.3 mm "
+                    "(not observable from the F/T, docs/axial_observability.md)", f"{o:.3f} mm", o <= 0.3))
+    if ht1:
+        o = ht1["rcm_point_offset_mm"]["steady_max"]
+        e, f = ht1["rcm_error_mm"]["steady_max"], ht1["lateral_port_force_N"]["steady_max"]
+        out.append(("hybrid + tracker along the shaft, 1 x noise: steady peak distance x_rcm to "
+                    "trocar <= 0.3 mm (lateral targets kept)",
+                    f"{o:.3f} mm ({e:.4f} mm, {f:.4f} N)", o <= 0.3 and e <= 0.05 and f <= 0.05))
+    if h1:
         k = (h1["K_env"] or {}).get("at_10s")
         if k is not None:
             out.append(("K_env estimate within 10 % 10 s into breathing", f"{100 * k:.1f} %", k <= 0.1))
@@ -201,7 +230,7 @@ def comparison_markdown(r: dict) -> str:
         lines += ["", "| target (issue 10) | measured | met |", "|---|---|---|"]
         for t in r["targets"]:
             lines.append(f"| {t['target']} | {t['measured']} | {'yes' if t['met'] else 'NO'} |")
-    lines += ["", f"![RCM error of the four controllers]({r['figure']})", ""]
+    lines += ["", f"![RCM error of the controllers]({r['figure']})", ""]
     return "\n".join(lines)
 
 
