@@ -123,3 +123,17 @@ def test_oracle_over_lcm_is_one_clear_error(capsys):
     assert code == 2
     assert "error" in err[-1] and "oracle" in err[-1] and "allowed over LCM" in err[-1]
     assert "Traceback" not in "\n".join(err)
+
+
+def test_hybrid_fusing_a_tracker_over_lcm_is_one_clear_error(capsys, tmp_path):
+    """The hybrid law's observer fusing a tracker needs it too: the message names the
+    setting, not the law (the hybrid law itself runs over LCM)."""
+    from rcm_drake import cli
+
+    code = cli.main(["run", "diagrams/breathing_iiwa.yaml", "--via-lcm", "--out", str(tmp_path / "run"),
+                     "--set", "controller=hybrid", "--set", "observer.tracker_fusion=axial",
+                     "--set", "duration_s=0.2", "--set", "control_period_s=0.005"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert "observer.tracker_fusion = 'axial'" in err[-1] and "allowed over LCM: none" in err[-1]
+    assert "Traceback" not in "\n".join(err)

@@ -111,13 +111,20 @@ class LcmController:
 
         builder = DiagramBuilder()
         controller = self.controller = builder.AddSystem(RcmController(s, station))
-        if getattr(controller.blocks["rcm_law"], "reads_tracker", False):
+        law = controller.blocks["rcm_law"]
+        if getattr(law, "reads_tracker", False):
             from rcm_drake.control.laws import REGISTRY
             from rcm_drake.scenario import ScenarioError
+            # the setting that makes the law read one: its own (tracker_setting), else
+            # the law itself
+            where, allowed = getattr(law, "tracker_setting", (None, None))
+            if where is None:
+                where, allowed = "controller", " | ".join(
+                    name for name in REGISTRY if name != s.controller)
+            value = s.controller if where == "controller" else law.tracker_value
             raise ScenarioError(
-                f"controller = {s.controller!r} reads a trocar tracker, which has no LCM channel; "
-                "allowed over LCM: " + " | ".join(
-                    name for name in REGISTRY if name != s.controller))
+                f"{where} = {value!r} reads a trocar tracker, which has no LCM channel; "
+                f"allowed over LCM: {allowed}")
         systems = {"controller": controller}
         status_sub = builder.AddNamedSystem("status_subscriber", LcmSubscriberSystem.Make(
             ch.status, lcmt_iiwa_status, bus, use_cpp_serializer=True))

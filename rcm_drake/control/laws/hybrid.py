@@ -159,8 +159,11 @@ class HybridRcmLaw(Diagram):
         builder.ExportOutput(law.GetOutputPort(LAW_OUTPUT), LAW_OUTPUT)
         builder.BuildInto(self)
         self.blocks = {"observer": observer, "law": law}
-        #: the closed loop connects a trocar tracker when the observer fuses one
+        #: the closed loop connects a trocar tracker when the observer fuses one (the
+        #: setting that asks for it, and what else it allows, for error messages)
         self.reads_tracker = observer.reads_tracker
+        self.tracker_setting = ("observer.tracker_fusion", "none")
+        self.tracker_value = observer.config.tracker_fusion
 
 
 def make_hybrid_law(scenario, station) -> HybridRcmLaw:
