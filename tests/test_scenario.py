@@ -224,17 +224,23 @@ def test_set_layers_over_the_files(tmp_path):
 
 
 def test_layered_diagrams_state_only_what_differs():
-    """breathing_iiwa.yaml is the base of the other scenarios, breathing_iiwa_noisy.yaml
-    of the fault ones; the fault files keep what the noisy one sets."""
+    """breathing_iiwa.yaml is the base of the other scenarios (directly, through
+    breathing_iiwa_noisy.yaml, or through one more layer: a comparison scenario),
+    breathing_iiwa_noisy.yaml of the fault ones; the fault files keep what the noisy one
+    sets."""
     from pydrake.common.yaml import yaml_load_data
 
     noisy = load_scenario(DIAGRAMS_DIR / "breathing_iiwa_noisy.yaml")
+    raw_of = {p.name: yaml_load_data(p.read_text()) for p in list_scenarios()}
     for path in list_scenarios():
-        raw = yaml_load_data(path.read_text())
+        raw = raw_of[path.name]
         if path.stem == "breathing_iiwa":
             assert "base" not in raw
             continue
-        assert raw["base"] in ("breathing_iiwa.yaml", "breathing_iiwa_noisy.yaml"), path.name
+        chain = [raw["base"]]
+        while chain[-1] not in ("breathing_iiwa.yaml", "breathing_iiwa_noisy.yaml"):
+            assert chain[-1] in raw_of and len(chain) < 3, (path.name, chain)
+            chain.append(raw_of[chain[-1]]["base"])
         if path.stem.startswith("fault_"):
             s = load_scenario(path)
             assert raw["base"] == "breathing_iiwa_noisy.yaml"
