@@ -34,9 +34,13 @@ def test_notebook_executes(path, tmp_path, monkeypatch):
         if shutil.which("dot"):  # the diagram is shown as a picture, not as text
             assert len(svgs) == 1 and "<svg" in svgs[0] and "station" in svgs[0]
             assert "digraph" not in text
+    if "side_by_side" in path.stem:
+        for name in ("compare_rcm_error.png", "compare_rcm_point_offset.png"):
+            assert (tmp_path / name).stat().st_size > 10_000
+        assert "hybrid+tracker" in text and "no estimator knows the axial position" in text
     if "by_hand" in path.stem:  # the notebook asserts the equality itself; it printed it
         assert "largest difference from the hand-built loop" in text
 
 
-def test_there_are_four_notebooks():
-    assert len(NOTEBOOKS) == 4
+def test_there_are_five_notebooks():
+    assert len(NOTEBOOKS) == 5

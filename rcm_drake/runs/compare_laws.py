@@ -82,16 +82,19 @@ def run_one(stem: str, controller: str, noise: float, duration: float | None = N
     return m, r.signals, wall
 
 
-def figure_rcm_error(runs: dict, title: str) -> Figure:
+def figure_rcm_error(runs: dict, title: str, to_rcm_point: bool = False) -> Figure:
     """The trocar-to-axis RCM error of each run against time, on a log axis (the
-    controllers differ by orders of magnitude)."""
+    controllers differ by orders of magnitude); ``to_rcm_point``: the distance from
+    the trocar to the controller's RCM point x_rcm instead (which also counts the
+    offset along the shaft)."""
     fig = Figure(figsize=(8.0, 4.5), dpi=120, layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.subplots()
+    error = M.rcm_point_offset_m if to_rcm_point else M.rcm_error_m
     for name, sig in runs.items():
-        ax.semilogy(sig["t"], np.maximum(M.rcm_error_m(sig) * 1e3, 1e-5), label=name, lw=0.8)
+        ax.semilogy(sig["t"], np.maximum(error(sig) * 1e3, 1e-5), label=name, lw=0.8)
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("trocar to shaft axis [mm]")
+    ax.set_ylabel("trocar to x_rcm [mm]" if to_rcm_point else "trocar to shaft axis [mm]")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="upper right", fontsize="small")
     ax.set_title(title)
