@@ -375,6 +375,8 @@ OBSERVER_STATUS_NAMES = (
 
 
 
+_TRACKER_FUSED = OBSERVER_STATUS_NAMES.index("tracker_fused")
+
 # Layout of the ``filters`` state group (see TrocarObserver).
 _N_SOS = 2  # second-order sections of the 4th-order high-pass
 
@@ -428,7 +430,7 @@ class TrocarObserver(LeafSystem):
         self._F, self._Q = ca_model(T, c.jerk_psd)
         # along the shaft: Q + (q_ax / q - 1) kron(Q1, n n^T) (the model is linear in q)
         q_ax = c.axial_jerk_psd or c.jerk_psd
-        self._Q1_axial_delta = (q_ax / c.jerk_psd - 1.0) * ca_model(T, c.jerk_psd)[1][::3, ::3]
+        self._Q1_axial_delta = (q_ax / c.jerk_psd - 1.0) * self._Q[::3, ::3]
         self._omega = 2 * math.pi * c.excitation_hz
         self._sos = butterworth_highpass_sos(c.highpass_hz, T, 2 * _N_SOS)
         self._lam = math.exp(-T / c.forgetting_s)
@@ -582,7 +584,7 @@ class TrocarObserver(LeafSystem):
         S = float(h @ P @ h) + self._trk_r
         if (y - float(h @ s)) ** 2 / S <= self.config.innovation_gate:
             s, P = kf_update_scalar(s, P, y, h, self._trk_r)
-            status[OBSERVER_STATUS_NAMES.index("tracker_fused")] = 1.0
+            status[_TRACKER_FUSED] = 1.0
         return s, P, float(j)
 
     def _update(self, context, discrete_state):

@@ -49,32 +49,25 @@ from rcm_drake.io.links import FaultyLink
 from rcm_drake.io.alignment import CommandInForce, SampleAlignment, SampleHold
 from rcm_drake.io.messages import FtReceiver, SignalReceiver, SignalSender, status_problem
 from rcm_drake.plant.station import RcmStation, port_geometry
+from rcm_drake.runs.closed_loop import LOGGED
 from rcm_drake.scenario import station_config
 from rcm_drake.scenario.trajectories import tip_trajectory
 
 __all__ = ["LcmController", "ControllerStartError", "TELEMETRY_PORTS"]
 
-#: Telemetry fields: name -> (source key, port) in the controller diagram.
-TELEMETRY_PORTS = {
+#: Telemetry fields, in message order: name -> (source key, port) in the controller
+#: diagram. The closed loop's logged signals of the same name come from the same
+#: controller ports (runs/closed_loop.LOGGED); these differ or exist over LCM only.
+_TELEMETRY_OWN = {
     "status_utime": ("status_utime", None),
-    "f_rcm_hat_W": ("controller", "f_rcm_hat_W"),
-    "f_ins_hat_W": ("controller", "f_ins_case2_W"),
-    "f_rcm_case1_W": ("controller", "f_rcm_case1_W"),
-    "f_rcm_case2_W": ("controller", "f_rcm_case2_W"),
-    "f_rcm_selected_W": ("controller", "f_rcm_selected_W"),
-    "gamma_hat": ("controller", "gamma_hat"),
-    "lateral_force": ("controller", "lateral_force"),
-    "estimate_held": ("controller", "estimate_held"),
-    "eta": ("controller", "eta"),
-    "case": ("controller", "case"),
-    "x_rcm_W": ("controller", "x_rcm_W"),
-    "robot_desired_state": ("controller", "robot_desired_state"),
-    "supervisor_status": ("controller", "supervisor_status"),
-    "tip_desired": ("tip_source", None),
-    "robot_acceleration_used": ("acceleration", None),
     "robot_state_measured": ("state_mux", None),
     "sensor_status": ("ft_receiver", "sensor_status"),
 }
+TELEMETRY_PORTS = {name: _TELEMETRY_OWN.get(name) or LOGGED[name] for name in (
+    "status_utime", "f_rcm_hat_W", "f_ins_hat_W", "f_rcm_case1_W", "f_rcm_case2_W",
+    "f_rcm_selected_W", "gamma_hat", "lateral_force", "estimate_held", "eta", "case",
+    "x_rcm_W", "robot_desired_state", "supervisor_status", "tip_desired",
+    "robot_acceleration_used", "robot_state_measured", "sensor_status")}
 
 
 class ControllerStartError(RuntimeError):

@@ -56,7 +56,7 @@ from rcm_drake.io.links import FaultyLink, LinkFaults
 from rcm_drake.io.messages import FtSender, SignalSender, command_problem
 from rcm_drake.plant.measured_signals import MeasuredJointSignals
 from rcm_drake.plant.station import RcmStation
-from rcm_drake.runs.closed_loop import add_sources, seed_context
+from rcm_drake.runs.closed_loop import LOGGED, add_sources, seed_context
 from rcm_drake.scenario import station_config
 from rcm_drake.sensing.sensor_model import FtSensorModel
 
@@ -97,18 +97,15 @@ class DriverClock(LeafSystem):
         output.SetAtIndex(0, float(self.utime(context.get_time())))
 
 
-#: Driver-side logged signals: name -> (system key, output port).
+#: Driver-side logged signals: name -> (system key, output port): the closed loop's
+#: station, sensor and measured-state rows of the same name (runs/closed_loop.LOGGED),
+#: the sensor model's status and the command the driver holds.
 DRIVER_LOGGED = {
-    "robot_state": ("station", "robot_state"),
-    "x_trocar_W": ("station", "trocar_position_W"),
-    "f_port_W": ("station", "port_force_W"),
-    "f_tip_W": ("station", "tip_force_W"),
-    "port_point_W": ("station", "port_point_W"),
-    "ft_wrench_S": ("station", "ft_wrench_S"),
-    "robot_acceleration": ("station", "robot_acceleration"),
-    "ft_measured_S": ("sensor", "ft_wrench_S"),
-    "sensor_model_status": ("sensor", "sensor_status"),
-    "robot_state_measured": ("measured", "robot_state_measured"),
+    **{name: LOGGED[name] for name in (
+        "robot_state", "x_trocar_W", "f_port_W", "f_tip_W", "port_point_W", "ft_wrench_S",
+        "robot_acceleration", "ft_measured_S")},
+    "sensor_model_status": LOGGED["sensor_status"],
+    "robot_state_measured": LOGGED["robot_state_measured"],
     "position_commanded": ("zoh", None),
 }
 
