@@ -1,5 +1,5 @@
 """The F/T sensor's information on the trocar's position along the shaft
-(rcm_drake.runs.axial_information): (a) the wall's force does not depend on it,
+(rcm_drake.analysis.axial_information): (a) the wall's force does not depend on it,
 (b) the sensor's moment does, by n x f per metre, both from Drake's physics; and the
 Cramer-Rao bound computed from a real closed-loop run's signals agrees with a
 Monte-Carlo fit of the axial position on the same signals."""
@@ -11,13 +11,13 @@ from pydrake.systems.analysis import Simulator
 
 from rcm_drake.plant import names
 from rcm_drake.plant.station import RcmStation, StationConfig
-from rcm_drake.runs.axial_information import (
+from rcm_drake.analysis.axial_information import (
     axial_crlb,
     sensor_rotations,
     sensor_sample_count,
 )
-from rcm_drake.runs.metrics import steady_mask
-from rcm_drake.runs.run_folder import run_scenario
+from rcm_drake.analysis.metrics import steady_mask
+from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rcm_drake.runs.run_folder import run_scenario
+from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 
 BASELINE = json.loads((Path(__file__).parent / "baseline" / "figures.json").read_text())

@@ -1,6 +1,6 @@
 """The run folder's pages in a real browser: Debian's Chromium, headless,
 offline, on file:// URLs, driven over the DevTools protocol on a pipe
-(rcm_drake.runs.browser). Skipped, with the reason printed, where chromium is
+(rcm_drake.outputs.browser). Skipped, with the reason printed, where chromium is
 not installed (.ci/run installs it).
 
 What is measured: the replay and the report load with no console error and
@@ -16,10 +16,10 @@ import shutil
 import numpy as np
 import pytest
 
-from rcm_drake.runs import browser
-from rcm_drake.runs.rcm_scene import ERROR_MAGNIFICATION
-from rcm_drake.runs.report import write_sweep_report
-from rcm_drake.runs.run_folder import run_scenario
+from rcm_drake.outputs import browser
+from rcm_drake.sim.rcm_scene import ERROR_MAGNIFICATION
+from rcm_drake.outputs.report import write_sweep_report
+from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 
 if browser.find_chromium() is None:

@@ -5,8 +5,8 @@ import functools
 import numpy as np
 import pytest
 
-from rcm_drake.runs.metrics import first_order_rcm_error
-from rcm_drake.runs.run_folder import run_scenario
+from rcm_drake.analysis.metrics import first_order_rcm_error
+from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 
 

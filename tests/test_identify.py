@@ -101,7 +101,7 @@ def test_the_estimator_uses_the_given_payload(setup):
 
 
 def test_identified_payload_reaches_the_controller(setup):
-    from rcm_drake.control.controller import make_blocks
+    from rcm_drake.sim.controller import make_blocks
 
     s, station = setup
     ident = load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml", overrides=NOISE + ["payload.source=identified"])
@@ -118,8 +118,8 @@ def test_measured_inputs_with_identified_payload_under_gamma_noise():
     """breathing_iiwa over LCM (5 ms) with measured-only inputs, the identified
     payload and 1x Gamma noise: stable at the paper's gains, steady RCM error
     <= 0.4 mm; the inertial compensation's residual against the ideal one is small."""
-    from rcm_drake.io.bench import compensation_residual
-    from rcm_drake.io.session import run_via_lcm
+    from rcm_drake.studies.lcm_bench import compensation_residual
+    from rcm_drake.hardware.session import run_via_lcm
 
     s = load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml", overrides=[
         "duration_s=4", "control_period_s=0.005", "controller_inputs.mode=measured",

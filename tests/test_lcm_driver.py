@@ -8,9 +8,9 @@ import pytest
 from drake import lcmt_iiwa_command, lcmt_iiwa_status
 from pydrake.lcm import DrakeLcm
 
-from rcm_drake.io.lcm_controller import ControllerStartError, LcmController
-from rcm_drake.io.session import lcm_scenario, run_control_loop, run_driver_loop
-from rcm_drake.io.sim_driver import DriverAborted, SimDriver
+from rcm_drake.hardware.lcm_controller import ControllerStartError, LcmController
+from rcm_drake.hardware.session import lcm_scenario, run_control_loop, run_driver_loop
+from rcm_drake.hardware.sim_driver import DriverAborted, SimDriver
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 
 
@@ -158,7 +158,7 @@ def test_controller_refuses_to_start_away_from_the_start_pose():
 
 def test_cli_sim_driver_runs_for_a_duration_and_writes_a_log(tmp_path, capsys):
     from rcm_drake.cli import main
-    from rcm_drake.io.lcm_log import read_log
+    from rcm_drake.lcm.log import read_log
 
     log = tmp_path / "driver.lcmlog"
     code = main(["sim-driver", str(DIAGRAMS_DIR / "breathing_iiwa.yaml"), "--lcm", "memq://",

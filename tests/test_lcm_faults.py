@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from drake import lcmt_iiwa_command
 
-from rcm_drake.io.session import LcmSession, lcm_scenario
+from rcm_drake.hardware.session import LcmSession, lcm_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 
 WINDOW = "[{start_s: 0.3, duration_s: 0.1}]"
@@ -23,7 +23,7 @@ def _run(*overrides, duration=0.8, inputs="ideal", injected_commands=False):
     session.run()
     signals = session.signals()
     events = session.driver.events + session.controller.events
-    from rcm_drake.runs.run_folder import events as flag_events
+    from rcm_drake.outputs.run_folder import events as flag_events
     events += flag_events(s, signals)
     if not injected_commands:  # the controller never sends a non-finite command
         assert all(np.all(np.isfinite(c.joint_position)) for _, c in commands)
@@ -119,7 +119,7 @@ def test_measured_inputs_survive_each_fault():
     for fault in (f"lcm.faults.status.stale={WINDOW}", f"lcm.faults.ft.nonfinite={WINDOW}",
                   "lcm.faults.status.drop_rate=0.2"):
         session, sig, events, _ = _run(fault, inputs="measured")
-        from rcm_drake.runs.metrics import rcm_error_m
+        from rcm_drake.analysis.metrics import rcm_error_m
         e = rcm_error_m(sig)
         assert np.max(e) < 5e-3, fault  # it held while the trocar moved on
         assert np.max(e[sig["t"] > 0.65]) < 0.6e-3, fault  # and caught up afterwards

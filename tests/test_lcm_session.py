@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from rcm_drake.io.bench import FAULTS_LATENCY_DROPS, compare_runs
-from rcm_drake.io.session import run_via_lcm
-from rcm_drake.runs.run_folder import run_scenario
+from rcm_drake.studies.lcm_bench import FAULTS_LATENCY_DROPS, compare_runs
+from rcm_drake.hardware.session import run_via_lcm
+from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 
 T5 = "control_period_s=0.005"
@@ -74,8 +74,8 @@ def test_measured_inputs_stay_stable_with_latency_and_lost_messages():
 
 def test_cli_run_via_lcm_and_from_log_reproduce_the_run(tmp_path):
     from rcm_drake.cli import main
-    from rcm_drake.io.from_log import from_log
-    from rcm_drake.io.lcm_log import read_log
+    from rcm_drake.hardware.from_log import from_log
+    from rcm_drake.lcm.log import read_log
 
     out = tmp_path / "run"
     assert main(["run", str(DIAGRAMS_DIR / "breathing_iiwa.yaml"), "--via-lcm", "--out", str(out),
@@ -95,7 +95,7 @@ def test_cli_run_via_lcm_and_from_log_reproduce_the_run(tmp_path):
 
     # A hardware-like log (no ground-truth channel): the metrics that need it are null,
     # the others are computed from the measured joint state.
-    from rcm_drake.io.lcm_log import LcmLogWriter
+    from rcm_drake.lcm.log import LcmLogWriter
     from pydrake.lcm import DrakeLcm
     bus = DrakeLcm("memq://")
     writer = LcmLogWriter(bus, tmp_path / "hw.lcmlog")

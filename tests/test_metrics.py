@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from rcm_drake.runs import metrics as M
+from rcm_drake.analysis import metrics as M
 
 # A tilted shaft: unit axis n and two unit vectors normal to it.
 N_AX = np.array([0.6, 0.0, -0.8])

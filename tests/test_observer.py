@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from rcm_drake.control.observer import (
+from rcm_drake.control.laws.hybrid.observer import (
     OBSERVER_STATUS_NAMES,
     ObserverConfig,
     TrocarObserver,

@@ -6,7 +6,7 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
-from rcm_drake.runs import figures as P
+from rcm_drake.outputs import figures as P
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 N_AX = np.array([0.0, 0.6, -0.8])  # shaft axis

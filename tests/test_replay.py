@@ -8,8 +8,8 @@ import re
 import numpy as np
 import pytest
 
-from rcm_drake.runs import metrics as M
-from rcm_drake.runs.rcm_scene import (
+from rcm_drake.analysis import metrics as M
+from rcm_drake.sim.rcm_scene import (
     RcmScene,
     camera_pose,
     choose_metres_per_newton,
@@ -17,8 +17,8 @@ from rcm_drake.runs.rcm_scene import (
     scenario_camera_pose,
     torus_mesh,
 )
-from rcm_drake.runs.replay import shared_meshcat, write_replay
-from rcm_drake.runs.run_folder import run_scenario
+from rcm_drake.outputs.replay import shared_meshcat, write_replay
+from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 
 

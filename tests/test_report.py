@@ -11,15 +11,15 @@ import pytest
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from rcm_drake.runs import diagram_picture
-from rcm_drake.runs.figures import FIGURES
-from rcm_drake.runs.report import (
+from rcm_drake.outputs import diagram_picture
+from rcm_drake.outputs.figures import FIGURES
+from rcm_drake.outputs.report import (
     describe_scenario,
     markdown_to_html,
     write_run_report,
     write_sweep_report,
 )
-from rcm_drake.runs.run_folder import run_scenario
+from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 
 HAVE_DOT = shutil.which("dot") is not None

@@ -24,7 +24,7 @@ from hypothesis import HealthCheck, event, given, settings, strategies as st
 from pydrake.common.yaml import yaml_dump, yaml_load_data
 
 from rcm_drake import cli
-from rcm_drake.runs import run_folder
+from rcm_drake.outputs import run_folder
 from rcm_drake.scenario import DIAGRAMS_DIR, Scenario, list_scenarios
 from rcm_drake.scenario.schema import config_fields as fields_of
 

@@ -16,7 +16,7 @@ import pytest
 
 from rcm_drake.cli import main
 from rcm_drake.control.laws import REGISTRY
-from rcm_drake.runs.sweep import (
+from rcm_drake.studies.sweep import (
     MARKER,
     WALL_TIME_FIELDS,
     expand,

@@ -10,16 +10,16 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ZeroOrderHold
 
-from rcm_drake.config_checks import ScenarioError
-from rcm_drake.control.observer import (
+from rcm_drake.core.checks import ScenarioError
+from rcm_drake.control.laws.hybrid.observer import (
     OBSERVER_STATUS_NAMES,
     ObserverConfig,
     TrocarObserver,
     tracker_axial_measurement,
     tracker_frame,
 )
-from rcm_drake.runs import metrics as M
-from rcm_drake.runs.run_folder import run_scenario
+from rcm_drake.analysis import metrics as M
+from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 from rcm_drake.sensing.trocar_tracker import TrackerConfig
 from tests.test_observer import ETA, L, N0, X0, Scene

@@ -8,7 +8,7 @@ baseline's (``controller: fixed_rcm``). The paper's values are the defaults.
 
 from dataclasses import dataclass, field
 
-from rcm_drake.config_checks import nonneg, positive, vec
+from rcm_drake.core.checks import nonneg, positive, vec
 
 __all__ = ["GainsConfig", "validate_gains_config"]
 

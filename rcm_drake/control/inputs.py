@@ -44,8 +44,9 @@ import numpy as np
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, ConstantVectorSource, Demultiplexer, LinearSystem
 
-from rcm_drake.config_checks import bad, one_of, positive
+from rcm_drake.core.checks import bad, one_of, positive
 from rcm_drake.plant.measured_signals import DEFAULT_POSITION_RESOLUTION_RAD, velocity_filter_alpha
+from rcm_drake.plant.measured_signals import MeasuredJointSignals
 
 __all__ = ["ControllerInputsConfig", "validate_controller_inputs_config", "MODES",
            "ACCELERATION_METHODS", "servo_acceleration_model", "acceleration_from_command",
@@ -190,7 +191,6 @@ def wire_controller_inputs(builder: DiagramBuilder, station, controller, scenari
     :class:`~rcm_drake.plant.measured_signals.MeasuredJointSignals` (plant side),
     and the derived acceleration (control side). Returns the added systems by
     name: ``measured``, ``acceleration`` (empty for ideal)."""
-    from rcm_drake.plant.measured_signals import MeasuredJointSignals
 
     c = scenario.controller_inputs
     if c.mode == "ideal":

@@ -17,8 +17,8 @@ from typing import NamedTuple
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from rcm_drake.config_checks import boolean, nonneg, positive
-from rcm_drake.per_step import declare_part_ports, sample_index
+from rcm_drake.core.checks import boolean, nonneg, positive
+from rcm_drake.core.per_step import declare_part_ports, sample_index
 
 __all__ = [
     "SupervisorConfig",

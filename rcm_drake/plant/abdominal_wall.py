@@ -16,8 +16,8 @@ from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce, MultibodyPlant
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from rcm_drake.config_checks import bad, nonneg, vec
-from rcm_drake.per_step import declare_scratch, scratch
+from rcm_drake.core.checks import bad, nonneg, vec
+from rcm_drake.core.per_step import declare_scratch, scratch
 from rcm_drake.plant import names
 
 

@@ -48,7 +48,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Adder, MatrixGain, Multiplexer
 
 from rcm_drake import MODELS_PACKAGE_XML
-from rcm_drake.config_checks import ScenarioError, bad, boolean, in_range, nonneg, one_of, positive, vec3
+from rcm_drake.core.checks import ScenarioError, bad, boolean, in_range, nonneg, one_of, positive, vec3
 from rcm_drake.plant import names
 from rcm_drake.plant.abdominal_wall import (
     AbdominalWall,

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rcm_drake.config_checks import ScenarioError, bad, in_range, positive
+from rcm_drake.core.checks import ScenarioError, bad, in_range, positive
 
 __all__ = ["breathing_displacement", "heartbeat_displacement", "read_recorded_csv",
            "resolve_relative_files", "validate_trocar_kinds", "MAX_DISPLACEMENT_M"]

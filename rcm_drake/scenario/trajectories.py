@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
-from rcm_drake.config_checks import bad, is_finite, nonneg, one_of, positive, vec3
+from rcm_drake.core.checks import bad, is_finite, nonneg, one_of, positive, vec3
 from rcm_drake.scenario.breathing import (
     breathing_displacement,
     heartbeat_displacement,

@@ -29,8 +29,8 @@ from pydrake.common import RandomDistribution
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Demultiplexer, LinearSystem, PassThrough, RandomSource, ZeroOrderHold
 
-from rcm_drake.config_checks import bad, boolean, integer, is_number, nonneg, positive, vec
-from rcm_drake.per_step import all_finite, sample_index
+from rcm_drake.core.checks import bad, boolean, integer, is_number, nonneg, positive, vec
+from rcm_drake.core.per_step import all_finite, sample_index
 
 __all__ = [
     "Dropout",
@@ -213,7 +213,7 @@ class FtSensorModel(Diagram):
     value is zero: the sample at t = 0 has no noise); its realisation comes from
     the context's random state: seed it with
     ``SetRandomContext(context, RandomGenerator(seed))`` (the closed loop does it
-    with ``sensor.seed``, rcm_drake.runs.closed_loop.seed_context). A Python
+    with ``sensor.seed``, rcm_drake.sim.closed_loop.seed_context). A Python
     ``FtReadout`` adds bias, drift and noise, quantises, saturates and applies the
     faults, producing ``[reading; status]`` that a ``Demultiplexer`` splits. With
     dropouts, a ``ZeroOrderHold`` ``last_reading`` keeps the last delivered reading

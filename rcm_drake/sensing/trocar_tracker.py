@@ -26,7 +26,8 @@ from pydrake.systems.primitives import (
     RandomSource,
 )
 
-from rcm_drake.config_checks import bad, in_range, nonneg
+from rcm_drake.core.checks import bad, in_range, nonneg
+from rcm_drake.plant.station import port_geometry
 
 __all__ = ["TrackerConfig", "validate_tracker_config", "frame_steps", "TrocarTracker"]
 
@@ -83,7 +84,6 @@ class TrocarTracker(Diagram):
         Diagram.__init__(self)
         validate_tracker_config(config, "tracker", period)
         self.config = config
-        from rcm_drake.plant.station import port_geometry
         self._first_frame = np.concatenate((port_geometry(station.config)[0], np.zeros(3)))
         plant = station.plant
         nq = plant.num_positions()

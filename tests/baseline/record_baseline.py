@@ -41,7 +41,7 @@ def figures(signals, metrics) -> dict:
 
 def main():
     sys.path.insert(0, str(ROOT))
-    from rcm_drake.runs.run_folder import run_scenario  # noqa: E402
+    from rcm_drake.outputs.run_folder import run_scenario  # noqa: E402
     from rcm_drake.scenario import load_scenario  # noqa: E402
 
     result = {}

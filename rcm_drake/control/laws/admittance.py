@@ -11,7 +11,7 @@ from pydrake.systems.framework import LeafSystem
 
 from rcm_drake.control import equations as rm
 from rcm_drake.control.laws.interface import ZERO3, declare_law_inputs
-from rcm_drake.per_step import all_finite
+from rcm_drake.core.per_step import all_finite
 
 __all__ = ["AdmittanceLaw", "make_adaptive_law", "check_gain", "gain_times_perp"]
 

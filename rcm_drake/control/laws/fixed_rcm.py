@@ -10,7 +10,8 @@ from pydrake.systems.framework import LeafSystem
 
 from rcm_drake.control.laws.admittance import check_gain, gain_times_perp
 from rcm_drake.control.laws.interface import ZERO3, declare_law_inputs
-from rcm_drake.per_step import all_finite
+from rcm_drake.core.per_step import all_finite
+from rcm_drake.plant.station import port_geometry
 
 __all__ = ["FixedRcmLaw", "make_fixed_rcm_law"]
 
@@ -53,5 +54,4 @@ class FixedRcmLaw(LeafSystem):
 
 def make_fixed_rcm_law(scenario, station) -> FixedRcmLaw:
     """Registry entry ``fixed_rcm``: hold the RCM at the trocar's start position."""
-    from rcm_drake.plant.station import port_geometry
     return FixedRcmLaw(port_geometry(station.config)[0], scenario.gains.K_rcm)

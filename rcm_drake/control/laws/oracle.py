@@ -16,8 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from rcm_drake.config_checks import bad, nonneg, positive
+from rcm_drake.core.checks import bad, nonneg, positive
 from rcm_drake.control.laws.interface import LAW_OUTPUT, declare_law_inputs
+from rcm_drake.sensing.trocar_tracker import TrackerConfig
 
 __all__ = ["OracleConfig", "validate_oracle_config", "oracle_velocity", "OracleLaw",
            "make_oracle_law"]
@@ -74,7 +75,6 @@ class OracleLaw(LeafSystem):
 
 def make_oracle_law(scenario, station) -> OracleLaw:
     """Registry entry ``oracle``: scenario.oracle, leading by scenario.tracker.latency_s."""
-    from rcm_drake.sensing.trocar_tracker import TrackerConfig
     config = getattr(scenario, "oracle", None) or OracleConfig()
     tracker = getattr(scenario, "tracker", None) or TrackerConfig()
     lead = config.lead_s + (tracker.latency_s if config.compensate_latency else 0.0)

@@ -1,0 +1,164 @@
+"""The LCM and identification subcommands of ``rcm-drake``: ``sim-driver``,
+``control``, ``from-log``, ``identify``, and ``run --via-lcm`` (see docs/lcm.md)."""
+import json
+import sys
+from pathlib import Path
+from rcm_drake.scenario import load_scenario
+from rcm_drake.hardware.session import lcm_scenario
+from rcm_drake.scenario import ScenarioError
+from rcm_drake.lcm.log import LcmLogWriter
+from rcm_drake.hardware.session import run_driver_loop
+from rcm_drake.hardware.sim_driver import SimDriver
+from rcm_drake.hardware.lcm_controller import ControllerStartError
+from rcm_drake.hardware.lcm_controller import LcmController
+from rcm_drake.hardware.session import run_control_loop
+from rcm_drake.hardware.session import run_via_lcm
+from rcm_drake.hardware.sim_driver import DriverAborted
+from rcm_drake.hardware.from_log import from_log
+from rcm_drake.sim.identification import identify_for_scenario
+from rcm_drake.sim.identification import report_text
+
+__all__ = ["add_commands", "cmd_run_via_lcm"]
+
+LCM_URL_HELP = ("LCM URL, e.g. udpm://239.255.76.67:7667?ttl=0 (a multicast route on this host is "
+                "needed) or memq:// (in-process only)")
+
+
+def _scenario(args):
+
+    s = load_scenario(args.scenario, overrides=args.set or [])
+    return lcm_scenario(s, note=lambda text: print(f"rcm-drake: {text}", file=sys.stderr))
+
+
+def _bus(url):
+    from pydrake.lcm import DrakeLcm
+
+    try:
+        return DrakeLcm(url)
+    except RuntimeError as e:
+        raise ScenarioError(f"--lcm {url!r}: {' '.join(str(e).split())}; allowed: {LCM_URL_HELP}") from None
+
+
+def _cmd_sim_driver(args) -> int:
+
+    s = _scenario(args)
+    bus = _bus(args.lcm)
+    writer = LcmLogWriter(bus, args.lcm_log) if args.lcm_log else None
+    driver = SimDriver(s, bus)
+    print(f"rcm-drake sim-driver: {s.robot} on {args.lcm}: status every {driver.period * 1e3:g} ms on "
+          f"{s.lcm.channels.status}, commands on {s.lcm.channels.command}; Ctrl-C stops", file=sys.stderr)
+    code = run_driver_loop(driver, bus, duration_s=args.duration, realtime_rate=args.realtime_rate)
+    if writer:
+        writer.close()
+    return code
+
+
+def _cmd_control(args) -> int:
+
+    s = _scenario(args)
+    bus = _bus(args.lcm)
+    writer = LcmLogWriter(bus, args.lcm_log) if args.lcm_log else None
+    controller = LcmController(s, bus)
+    print(f"rcm-drake control: {s.controller} on {args.lcm}, paced by {s.lcm.channels.status}; Ctrl-C stops",
+          file=sys.stderr)
+    if s.controller_inputs.mode == "ideal":
+        print(f"rcm-drake control: controller_inputs: ideal reads the true accelerations from "
+              f"{s.lcm.channels.truth} (the simulated driver's); on a robot use "
+              "--set controller_inputs.mode=measured", file=sys.stderr)
+    try:
+        code = run_control_loop(controller, bus, duration_s=args.duration)
+    except ControllerStartError as e:
+        print(f"rcm-drake control: error: {e}", file=sys.stderr)
+        code = 1
+    if writer:
+        writer.close()
+    return code
+
+
+def cmd_run_via_lcm(args) -> int:
+    """``rcm-drake run SCENARIO --via-lcm --out DIR``."""
+
+    s = _scenario(args)
+    out = Path(args.out)
+    print(f"rcm-drake: {args.scenario}: {s.robot}, {s.controller}, {s.duration_s:g} s simulated, "
+          "both sides over one in-process LCM (memq://)", file=sys.stderr)
+    try:
+        result = run_via_lcm(s, out_dir=out, progress=not args.quiet,
+                             replay=False if args.no_replay else None)
+    except DriverAborted as e:
+        print(f"rcm-drake: error: the simulated driver aborted: {e}", file=sys.stderr)
+        return 1
+    m = result.metrics
+    print(json.dumps({k: m[k] for k in ("rcm_error_mm", "port_force_N", "tip_error_mm") if k in m}, indent=1))
+    print(f"rcm-drake: run folder and session.lcmlog in {out}/")
+    return 0
+
+
+def _cmd_from_log(args) -> int:
+
+    scenario = load_scenario(args.scenario, overrides=args.set or []) if args.scenario else None
+    m = from_log(args.log, args.out, scenario=scenario, figures=not args.no_figures)
+    print(json.dumps({k: m[k] for k in ("rcm_error_mm", "port_force_N", "tip_error_mm", "case2_fraction")},
+                     indent=1))
+    info = m["from_log"]
+    print(f"rcm-drake: {info['samples']} samples, ground truth {'yes' if info['ground_truth'] else 'no'}; "
+          f"signals, metrics and figures in {args.out}/", file=sys.stderr)
+    return 0
+
+
+def _cmd_identify(args) -> int:
+
+    s = load_scenario(args.scenario, overrides=args.set or [])
+    result = identify_for_scenario(s)
+    print(report_text(result))
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "identification.json").write_text(json.dumps(report_dict(result), indent=1))
+        print(f"rcm-drake: identification.json in {out}/", file=sys.stderr)
+    return 0
+
+
+def report_dict(result) -> dict:
+    e = result["estimate"]
+    return dict(mass_kg=e.mass_kg, com_S_m=list(e.com_S), bias=list(e.bias), n_poses=e.n_poses,
+                truth=result["truth"], errors=result["errors"], budget=result["budget"], poses=result["poses"])
+
+
+def add_commands(sub) -> None:
+    """Register sim-driver, control, from-log and identify on the CLI's subparsers."""
+    def common(p, duration=True):
+        p.add_argument("scenario", help="scenario YAML file (e.g. diagrams/breathing_iiwa.yaml)")
+        p.add_argument("--set", action="append", metavar="KEY.SUB=VALUE",
+                       help="override a scenario key (YAML value); repeatable")
+        if duration:
+            p.add_argument("--lcm", required=True, metavar="URL", help=LCM_URL_HELP)
+            p.add_argument("--duration", type=float, default=None, metavar="S",
+                           help="stop after S seconds of scenario time (default: run until Ctrl-C)")
+            p.add_argument("--lcm-log", metavar="PATH", help="write every message seen to an LCM log")
+
+    p = sub.add_parser("sim-driver", help="the simulated station behind Drake's iiwa driver messages",
+                       description="Run the station (robot, F/T, trocar motion) behind IIWA_STATUS / "
+                                   "IIWA_COMMAND with drake-iiwa-driver's behaviour (docs/lcm.md).")
+    common(p)
+    p.add_argument("--realtime-rate", type=float, default=1.0,
+                   help="pace statuses at this multiple of real time (0: as fast as possible)")
+    p.set_defaults(fn=_cmd_sim_driver)
+    p = sub.add_parser("control", help="the controller paced by IIWA_STATUS messages",
+                       description="Run the scenario's controller behind IiwaStatusReceiver / "
+                                   "IiwaCommandSender, one step per status (docs/lcm.md).")
+    common(p)
+    p.set_defaults(fn=_cmd_control)
+    p = sub.add_parser("from-log", help="an LCM log -> signals.npz, metrics.json, figures")
+    p.add_argument("log", help="LCM log file (e.g. DIR/session.lcmlog)")
+    p.add_argument("--out", required=True, help="output directory (created)")
+    p.add_argument("--scenario", help="the set-up's scenario (default: scenario.yaml next to the log)")
+    p.add_argument("--set", action="append", metavar="KEY.SUB=VALUE", help="override a scenario key")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.set_defaults(fn=_cmd_from_log)
+    p = sub.add_parser("identify", help="payload mass, centre of mass and F/T bias from static poses",
+                       description="Least squares on F/T readings at up to 12 static poses "
+                                   "(sensing/payload_identification.py); prints the error budget.")
+    common(p, duration=False)
+    p.add_argument("--out", help="write identification.json here")
+    p.set_defaults(fn=_cmd_identify)

@@ -1,0 +1,183 @@
+"""The hybrid RCM law (``controller: hybrid``): feed-forward of the estimated trocar
+velocity, a correction toward the estimated trocar position and the paper's admittance
+on the measured force (the force that remains after feed-forward and correction), all
+projected laterally as the paper does, plus an axial term that moves the RCM point
+along the shaft to the port.
+
+With ``n = d_ins / |d_ins|``, ``P = I - n n^T``, the observer's estimate ``x_hat,
+v_hat`` with its covariance and its excitation ``x_exc, v_exc``
+(:mod:`rcm_drake.control.laws.hybrid.observer`), the controller's RCM point x_rcm (the IK's) and
+the RCM force estimate f::
+
+    e         = x_hat + lead v_hat + x_exc - x_rcm              (target error)
+    v_lat     = P [ w (v_hat + v_exc + K_p e) + K_adm f ]
+    v_ax      = n n^T [ w_ax (v_hat + K_ax e) ]
+    v_rcm_cmd = v_lat + v_ax
+
+``w = s^2 / (s^2 + var_lat)`` and ``w_ax = s^2 / (s^2 + var_ax)`` (``s`` =
+``confidence_std_m``) weigh the estimate by the observer's own covariance: a
+confident observer (var << s^2) gives the hybrid law, an unsure or holding one
+(var >> s^2) the paper's law ``K_adm P f`` (eq. ``RCM_velocity2``). The axial term is
+the only one that changes the RCM point's position along the shaft (eta): the
+paper's admittance is lateral only. In case 2 f is the separated port force (the tip
+force is rejected by the estimator); when the observer rejects the force as an
+outlier the admittance term is left out for that step; the supervisor's caps apply
+downstream.
+
+Why the admittance acts on the whole measured force, not on ``f - K_hat (x_hat -
+x_rcm)`` (the force the estimate does not explain): that difference is
+``K_adm K_hat (z - x_hat)`` with ``z = x_rcm + f / K_hat``, and with a stiffness
+over-estimated by 2 the measurement z contains half of x_rcm itself, so the term
+cancels the correction's gain (``K_p = K_adm K_hat`` at the defaults) and the loop
+is marginal; the admittance on f is negative feedback on the true displacement
+whatever K_hat (docs/hybrid.md).
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+
+from rcm_drake.core.checks import nonneg, positive
+from rcm_drake.control.laws.admittance import check_gain
+from rcm_drake.control.laws.interface import LAW_INPUTS, LAW_OUTPUT, declare_law_inputs
+from rcm_drake.core.checks import bad
+from rcm_drake.control.laws.hybrid.observer import OBSERVER_STATUS_NAMES
+from rcm_drake.control.laws.hybrid.observer import ObserverConfig
+from rcm_drake.control.laws.hybrid.observer import TrocarObserver
+from rcm_drake.plant.station import port_geometry
+
+__all__ = ["HybridConfig", "validate_hybrid_config", "hybrid_velocity", "HybridLaw",
+           "HybridRcmLaw", "make_hybrid_law", "OBSERVER_EXPORTS"]
+
+
+@dataclass
+class HybridConfig:
+    """Gains of the hybrid law (the admittance gain is the paper's ``gains.K_adm``)."""
+
+    K_p: float = 50.0  # 1/s, lateral correction toward the trocar estimate
+    K_axial: float = 5.0  # 1/s, axial correction (the RCM point along the shaft)
+    lead_s: float = 0.0  # s, the estimate is extrapolated this far (0: measured best, see docs)
+    confidence_std_m: float = 2.0e-4  # m, s of the weights w, w_ax
+    axial: bool = True  # the axial term on/off
+
+
+def validate_hybrid_config(c: HybridConfig, where: str) -> None:
+    positive(f"{where}.K_p", c.K_p)
+    nonneg(f"{where}.K_axial", c.K_axial)
+    nonneg(f"{where}.lead_s", c.lead_s)
+    positive(f"{where}.confidence_std_m", c.confidence_std_m)
+    if not isinstance(c.axial, bool):
+        bad(f"{where}.axial", c.axial, "true | false")
+
+
+def hybrid_velocity(f, d, x_rcm, x_hat, v_hat, x_exc, v_exc, var_lat, var_ax, K_adm,
+                    config: HybridConfig, rejected: bool = False):
+    """The hybrid law (module docstring) on numpy 3-vectors; returns v_rcm_cmd_W (3).
+    ``rejected``: the observer rejected the force as an outlier, the admittance term
+    is left out. Zero when the result would be non-finite or d is zero."""
+    d = np.asarray(d, float)
+    norm = np.linalg.norm(d)
+    if not (math.isfinite(norm) and norm > 0):
+        return np.zeros(3)
+    n = d / norm
+    s2 = config.confidence_std_m**2
+    w = s2 / (s2 + var_lat)
+    w_ax = s2 / (s2 + var_ax) if config.axial else 0.0
+    e = x_hat + config.lead_s * v_hat + x_exc - x_rcm
+    u = w * (v_hat + v_exc + config.K_p * e)
+    if not rejected:
+        u = u + K_adm * f
+    v_lat = u - (u @ n) * n
+    v_ax = w_ax * ((v_hat @ n) + config.K_axial * (e @ n)) * n
+    v = v_lat + v_ax
+    return v if np.all(np.isfinite(v)) else np.zeros(3)
+
+
+#: Observer outputs the hybrid law reads (and the Diagram exports for logging).
+OBSERVER_EXPORTS = ("x_trocar_hat_W", "v_trocar_hat_W", "K_env_hat", "B_env_hat",
+                    "observer_status", "trocar_position_variance", "x_excitation_W",
+                    "v_excitation_W")
+
+
+class HybridLaw(LeafSystem):
+    """The hybrid law's arithmetic (:func:`hybrid_velocity`) as a stateless LeafSystem.
+
+    Inputs: the law interface (:data:`LAW_INPUTS`; it reads ``f_rcm_hat_W``,
+    ``d_ins_W``, ``x_rcm_W``) and the observer's ``x_trocar_hat_W``,
+    ``v_trocar_hat_W``, ``trocar_position_variance`` (2), ``x_excitation_W``,
+    ``v_excitation_W``,
+    ``observer_status`` (its ``rejected`` flag leaves the admittance term out).
+    Output ``v_rcm_cmd_W`` (3, m/s, world); zero on non-finite input.
+    """
+
+    def __init__(self, K_adm: float, config: HybridConfig):
+        super().__init__()
+        validate_hybrid_config(config, "hybrid")
+        self.K_adm = check_gain("K_adm", K_adm)
+        self.config = config
+        self._law = declare_law_inputs(self)
+        sizes = dict(x_trocar_hat_W=3, v_trocar_hat_W=3,
+                     trocar_position_variance=2, x_excitation_W=3, v_excitation_W=3,
+                     observer_status=len(OBSERVER_STATUS_NAMES))
+        self._obs = {name: self.DeclareVectorInputPort(name, size) for name, size in sizes.items()}
+        self._rejected = OBSERVER_STATUS_NAMES.index("rejected")
+        self.v_rcm_cmd_output = self.DeclareVectorOutputPort(
+            LAW_OUTPUT, 3, self._calc, prerequisites_of_calc={self.all_input_ports_ticket()})
+
+    def _calc(self, context, output):
+        ev = {name: port.Eval(context) for name, port in self._obs.items()}
+        f = self._law["f_rcm_hat_W"].Eval(context)
+        d = self._law["d_ins_W"].Eval(context)
+        x_rcm = self._law["x_rcm_W"].Eval(context)
+        if not np.all(np.isfinite(np.concatenate([f, d, x_rcm] + list(ev.values())))):
+            output.SetFromVector(np.zeros(3))
+            return
+        var = ev["trocar_position_variance"]
+        output.SetFromVector(hybrid_velocity(
+            f, d, x_rcm, ev["x_trocar_hat_W"], ev["v_trocar_hat_W"], ev["x_excitation_W"],
+            ev["v_excitation_W"], var[0], var[1], self.K_adm, self.config,
+            rejected=ev["observer_status"][self._rejected] == 1.0))
+
+
+class HybridRcmLaw(Diagram):
+    """``controller: hybrid``: the observer and the hybrid law as one law (the law
+    interface's inputs, exported to both; output ``v_rcm_cmd_W``), exporting the
+    observer's outputs too (``x_trocar_hat_W``, ``K_env_hat``, ... for logging).
+    ``blocks``: ``{"observer": TrocarObserver, "law": HybridLaw}``."""
+
+    def __init__(self, observer, law: HybridLaw):
+        Diagram.__init__(self)
+        builder = DiagramBuilder()
+        builder.AddNamedSystem("observer", observer)
+        builder.AddNamedSystem("law", law)
+        for name in LAW_INPUTS:
+            builder.ExportInput(observer.GetInputPort(name), name)
+            builder.ConnectInput(name, law.GetInputPort(name))
+        for name in OBSERVER_EXPORTS:
+            if law.HasInputPort(name):
+                builder.Connect(observer.GetOutputPort(name), law.GetInputPort(name))
+            builder.ExportOutput(observer.GetOutputPort(name), name)
+        builder.ExportOutput(law.GetOutputPort(LAW_OUTPUT), LAW_OUTPUT)
+        builder.BuildInto(self)
+        self.blocks = {"observer": observer, "law": law}
+        #: the closed loop connects a trocar tracker when the observer fuses one (the
+        #: setting that asks for it, and what else it allows, for error messages)
+        self.reads_tracker = observer.reads_tracker
+        self.tracker_setting = ("observer.tracker_fusion", "none")
+        self.tracker_value = observer.config.tracker_fusion
+
+
+def make_hybrid_law(scenario, station) -> HybridRcmLaw:
+    """Registry entry ``hybrid``: observer (scenario.observer, starting at the trocar's
+    registered position; fusing scenario.tracker when observer.tracker_fusion is set)
+    + hybrid law (scenario.hybrid, gains.K_adm)."""
+    p_WT, n_W, _, _ = port_geometry(station.config)
+    observer_config = getattr(scenario, "observer", None) or ObserverConfig()
+    hybrid_config = getattr(scenario, "hybrid", None) or HybridConfig()
+    cutoff = scenario.filter.cutoff_hz
+    observer = TrocarObserver(observer_config, p_WT, n_W, scenario.control_period_s,
+                              force_filter_hz=cutoff if math.isfinite(cutoff) else 0.0,
+                              tracker=getattr(scenario, "tracker", None))
+    return HybridRcmLaw(observer, HybridLaw(scenario.gains.K_adm, hybrid_config))

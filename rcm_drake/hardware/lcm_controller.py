@@ -1,0 +1,376 @@
+"""The controller behind Drake's iiwa driver protocol: what ``rcm-drake
+control`` runs and the control side of a one-process LCM run.
+
+The control code is the simulation's :class:`~rcm_drake.sim.controller.RcmController`
+Diagram; only the adapters differ:
+
+* in: ``IIWA_STATUS`` -> ``LcmSubscriberSystem`` (C++ serializer) -> Drake's
+  ``IiwaStatusReceiver`` -> [position_measured; velocity_estimated] ->
+  ``robot_state``; the F/T channel -> ``LcmSubscriberSystem`` -> :class:`FtReceiver`
+  -> ``ft_wrench_S`` and ``sensor_status`` (to the supervisor); the accelerations
+  derived on the control side (``controller_inputs: measured``) or, in
+  ``ideal``, the simulated driver's true accelerations from its truth channel;
+  the tip path from the scenario (C++ ``TrajectorySource``);
+* out: ``robot_desired_state``'s positions -> Drake's ``IiwaCommandSender``
+  (position mode) -> ``LcmPublisherSystem`` (C++ serializer, forced publish) on
+  ``IIWA_COMMAND``; the controller's signals as telemetry (``lcmt_drake_signal``)
+  on a channel of its own.
+
+Pacing (Drake's examples/kuka_iiwa_arm/iiwa_controller.cc): the controller's
+simulator only moves on a status. The controller's clock is t = k T with
+``k = round((utime - utime0) / T)``, utime0 the first usable status (so t = 0
+there; for the simulated driver that is the scenario's t = 0). On a usable,
+newer status: advance to its time, publish the telemetry (the signals at t, as
+the run folder logs them), run the updates due at t (``AdvancePendingEvents``),
+publish the command. Statuses with utime = -1 are waited out. The first usable
+status must find the robot at the scenario's start pose (the IK starts there).
+
+Each status is checked in Python first (:func:`status_problem`): a wrong
+``num_joints``, a non-finite field, a utime that is not newer (stale or out of
+order) hold the controller: no step, the last command is published again (the
+command stream repeats the last position, as the driver expects) and the event
+is recorded. The C++ subscriber keeps only the latest message, so the
+controller steps only when the latest status received is usable.
+"""
+import math
+
+import numpy as np
+from drake import lcmt_drake_signal, lcmt_force_torque, lcmt_iiwa_command, lcmt_iiwa_status
+from pydrake.lcm import DrakeLcm
+from pydrake.manipulation import IiwaCommandSender, IiwaControlMode, IiwaStatusReceiver
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, TriggerType
+from pydrake.systems.lcm import LcmPublisherSystem, LcmSubscriberSystem
+from pydrake.systems.primitives import Demultiplexer, LogVectorOutput, Multiplexer, TrajectorySource
+
+from rcm_drake.sim.controller import RcmController
+from rcm_drake.control.inputs import connect_derived_acceleration
+from rcm_drake.lcm.links import FaultyLink
+from rcm_drake.lcm.alignment import CommandInForce, SampleAlignment, SampleHold
+from rcm_drake.lcm.messages import FtReceiver, SignalReceiver, SignalSender, status_problem
+from rcm_drake.plant.station import RcmStation, port_geometry
+from rcm_drake.sim.closed_loop import LOGGED
+from rcm_drake.scenario import station_config
+from rcm_drake.scenario.trajectories import tip_trajectory
+from rcm_drake.control.laws import REGISTRY
+from rcm_drake.scenario import ScenarioError
+
+__all__ = ["LcmController", "ControllerStartError", "TELEMETRY_PORTS"]
+
+#: Telemetry fields, in message order: name -> (source key, port) in the controller
+#: diagram. The closed loop's logged signals of the same name come from the same
+#: controller ports (runs/closed_loop.LOGGED); these differ or exist over LCM only.
+_TELEMETRY_OWN = {
+    "status_utime": ("status_utime", None),
+    "robot_state_measured": ("state_mux", None),
+    "sensor_status": ("ft_receiver", "sensor_status"),
+}
+TELEMETRY_PORTS = {name: _TELEMETRY_OWN.get(name) or LOGGED[name] for name in (
+    "status_utime", "f_rcm_hat_W", "f_ins_hat_W", "f_rcm_case1_W", "f_rcm_case2_W",
+    "f_rcm_selected_W", "gamma_hat", "lateral_force", "estimate_held", "eta", "case",
+    "x_rcm_W", "robot_desired_state", "supervisor_status", "tip_desired",
+    "robot_acceleration_used", "robot_state_measured", "sensor_status")}
+
+
+class ControllerStartError(RuntimeError):
+    """The controller cannot start (e.g. the robot is not at the start pose)."""
+
+
+class LcmController:
+    """The controller over LCM (see the module docstring). Call :meth:`poll`
+    after pumping ``bus``: it steps (and publishes) when a new usable status
+    arrived. ``events``: {t, event, reason}; ``counts``: message counters.
+    With ``log`` the controller's signals are logged (``signals()``)."""
+
+    def __init__(self, scenario, bus, log: bool = False, station: RcmStation | None = None):
+        s = self.scenario = scenario
+        cfg = self.config = scenario.lcm
+        ch = cfg.channels
+        self.period = T = s.control_period_s
+        if abs(T - cfg.driver.status_period_s) > 1e-12:
+            raise ValueError(f"control_period_s ({T}) must equal lcm.driver.status_period_s "
+                             f"({cfg.driver.status_period_s}): the controller steps on each status")
+        self.bus = bus
+        faults = {ch.command: (cfg.faults.command, lcmt_iiwa_command)}
+        if cfg.faults.command.any():
+            self.outbox = DrakeLcm("memq://")
+            self.link = FaultyLink(self.outbox, bus, faults)
+            pub_lcm = self.outbox
+        else:
+            self.outbox, self.link = None, None
+            pub_lcm = bus
+        # The controller's model of the set-up (control plant, start pose); not simulated here.
+        self.station = station = station or RcmStation(station_config(s))
+        self.q0 = station.q0
+        n = self.n = len(station.q0)
+
+        builder = DiagramBuilder()
+        controller = self.controller = builder.AddSystem(RcmController(s, station))
+        law = controller.blocks["rcm_law"]
+        if getattr(law, "reads_tracker", False):
+            # the setting that makes the law read one: its own (tracker_setting), else
+            # the law itself
+            where, allowed = getattr(law, "tracker_setting", (None, None))
+            if where is None:
+                where, allowed = "controller", " | ".join(
+                    name for name in REGISTRY if name != s.controller)
+            value = s.controller if where == "controller" else law.tracker_value
+            raise ScenarioError(
+                f"{where} = {value!r} reads a trocar tracker, which has no LCM channel; "
+                f"allowed over LCM: {allowed}")
+        systems = {"controller": controller}
+        status_sub = builder.AddNamedSystem("status_subscriber", LcmSubscriberSystem.Make(
+            ch.status, lcmt_iiwa_status, bus, use_cpp_serializer=True))
+        status_rx = builder.AddNamedSystem("iiwa_status_receiver", IiwaStatusReceiver(n))
+        builder.Connect(status_sub.get_output_port(), status_rx.get_input_port())
+        systems["status_utime"] = status_rx
+        state = systems["state_mux"] = builder.AddNamedSystem("robot_state_mux", Multiplexer([n, n]))
+        builder.Connect(status_rx.get_position_measured_output_port(), state.get_input_port(0))
+        builder.Connect(status_rx.get_velocity_estimated_output_port(), state.get_input_port(1))
+        ft_sub = builder.AddNamedSystem("ft_subscriber", LcmSubscriberSystem.Make(ch.ft, lcmt_force_torque, bus))
+        ft_range = s.sensor.range if s.sensor.enabled else [math.inf] * 6
+        ft_rx = systems["ft_receiver"] = builder.AddNamedSystem("ft_receiver", FtReceiver(T, ft_range))
+        builder.Connect(ft_sub.get_output_port(), ft_rx.message_input)
+        if controller.HasInputPort("sensor_status"):
+            builder.Connect(ft_rx.status_output, controller.GetInputPort("sensor_status"))
+        # The estimator's reading, joint state and accelerations stay with the sample they belong to.
+        measured = s.controller_inputs.mode == "measured"
+        align = builder.AddNamedSystem("sample_alignment", SampleAlignment(
+            T, with_reference=not measured, with_uncertain=measured))
+        builder.Connect(status_rx.get_time_measured_output_port(), align.time_input)
+        builder.Connect(ft_rx.status_output, align.status_input)
+        holds = {}
+        for name, size, source, initial in (("ft_wrench_S", 6, ft_rx.ft_output, [math.nan] * 6),
+                                            ("robot_state", 2 * n, state.get_output_port(), None)):
+            hold = holds[name] = builder.AddNamedSystem(f"{name}_sample_hold", SampleHold(size, T, initial))
+            builder.Connect(align.hold_output, hold.hold_input)
+            builder.Connect(source, hold.u_input)
+            builder.Connect(hold.y_output, controller.GetInputPort(name))
+        if s.controller_inputs.mode == "measured":
+            in_force = builder.AddNamedSystem("command_in_force", CommandInForce(n, T, station.q0))
+            builder.Connect(status_rx.get_position_commanded_output_port(), in_force.pc_input)
+            builder.Connect(status_rx.get_time_measured_output_port(), in_force.time_input)
+            builder.Connect(controller.GetOutputPort("robot_desired_state"), in_force.command_input)
+            builder.Connect(in_force.predicted_output, align.uncertain_input)
+            accel = connect_derived_acceleration(
+                builder, controller, s, station.q0, state.get_output_port(),
+                command_position_source=in_force.p_output, connect=False)
+            accel_out = accel.get_output_port()
+        else:  # ideal: the simulated driver's true accelerations (its truth channel)
+            truth_sub = builder.AddNamedSystem("truth_subscriber", LcmSubscriberSystem.Make(
+                ch.truth, lcmt_drake_signal, bus))
+            truth = builder.AddNamedSystem(
+                "truth_receiver", SignalReceiver({"vdot": n, "utime": 1}))
+            builder.Connect(truth_sub.get_output_port(), truth.message_input)
+            accel_out = truth.GetOutputPort("vdot")
+            builder.Connect(truth.GetOutputPort("utime"), align.reference_input)
+        hold = systems["acceleration"] = builder.AddNamedSystem("robot_acceleration_sample_hold",
+                                                                SampleHold(n, T))
+        builder.Connect(align.hold_output, hold.hold_input)
+        builder.Connect(accel_out, hold.u_input)
+        builder.Connect(hold.y_output, controller.GetInputPort("robot_acceleration"))
+        _, n_W, _, p_W_tip0 = port_geometry(station.config)
+        tip = systems["tip_source"] = builder.AddNamedSystem("tip_source", TrajectorySource(
+            tip_trajectory(s.tip_trajectory, p_W_tip0, n_W, s.duration_s), output_derivative_order=1))
+        tip_split = builder.AddNamedSystem("tip_demux", Demultiplexer([3, 3]))
+        builder.Connect(tip.get_output_port(), tip_split.get_input_port())
+        builder.Connect(tip_split.get_output_port(0), controller.GetInputPort("x_ins_desired_W"))
+        builder.Connect(tip_split.get_output_port(1), controller.GetInputPort("v_ins_desired_W"))
+        # Inputs a law reads only with an external tracker (x_trocar_measured_W, ...)
+        # stay unconnected, as in the directly wired loop.
+        cmd_split = builder.AddNamedSystem("command_demux", Demultiplexer([n, n]))
+        builder.Connect(controller.GetOutputPort("robot_desired_state"), cmd_split.get_input_port())
+        cmd_tx = builder.AddNamedSystem("iiwa_command_sender", IiwaCommandSender(n, IiwaControlMode.kPositionOnly))
+        builder.Connect(cmd_split.get_output_port(0), cmd_tx.get_position_input_port())
+        forced = {TriggerType.kForced}
+        self.command_publisher = builder.AddNamedSystem("command_publisher", LcmPublisherSystem.Make(
+            ch.command, lcmt_iiwa_command, pub_lcm, use_cpp_serializer=True, publish_triggers=forced))
+        builder.Connect(cmd_tx.get_output_port(), self.command_publisher.get_input_port())
+
+        sources = {}
+        for name, (key, port) in TELEMETRY_PORTS.items():
+            system = systems.get(key)
+            if system is None or (port and not system.HasOutputPort(port)):
+                continue
+            if name == "status_utime":
+                out = status_rx.get_time_measured_output_port()
+            else:
+                out = system.GetOutputPort(port) if port else system.get_output_port()
+            sources[name] = out
+        telemetry = builder.AddNamedSystem("telemetry_sender", SignalSender(
+            {name: out.size() for name, out in sources.items()}))
+        for name, out in sources.items():
+            builder.Connect(out, telemetry.GetInputPort(name))
+        self.telemetry_publisher = builder.AddNamedSystem("telemetry_publisher", LcmPublisherSystem.Make(
+            ch.telemetry, lcmt_drake_signal, pub_lcm, publish_triggers=forced))
+        builder.Connect(telemetry.message_output, self.telemetry_publisher.get_input_port())
+        self.loggers = {}
+        if log:
+            for name, out in sources.items():
+                if name == "status_utime":
+                    continue
+                sink = LogVectorOutput(out, builder, s.output.log_period_s)
+                sink.set_name(f"log_{name}")
+                self.loggers[name] = sink
+        self.diagram = builder.Build()
+        self.diagram.set_name(f"rcm_lcm_controller_{s.controller}")
+
+        self.simulator = Simulator(self.diagram)
+        self.simulator.set_target_realtime_rate(0.0)
+        self.context = self.simulator.get_mutable_context()
+        self._cmd_ctx = self.command_publisher.GetMyContextFromRoot(self.context)
+        self._tel_ctx = self.telemetry_publisher.GetMyContextFromRoot(self.context)
+        self.started = False
+        self.utime0 = None
+        self.k = -1
+        self.t = 0.0
+        self.last_utime = None
+        self.events = []
+        self.counts = dict(statuses=0, steps=0, ticks_advanced=0, waiting_no_utime=0, num_joints=0,
+                           nonfinite=0, stale=0, out_of_order=0, undecodable=0, late=0, free_runs=0, gaps=0,
+                           commands=0)
+        self._pending = []
+        self._holding = None
+        self._subscription = bus.Subscribe(ch.status, self._on_status)
+        self._free_runs = 0
+
+    # -- status handling -------------------------------------------------------
+    def _on_status(self, data):
+        try:
+            self._pending.append(lcmt_iiwa_status.decode(bytes(data)))
+        except ValueError:
+            self._pending.append(None)
+
+    def _classify(self, msg):
+        """None (usable and newer) or the problem's name."""
+        if msg is None:
+            return "undecodable"
+        problem = status_problem(msg, self.n)
+        if problem:
+            return problem
+        if self.last_utime is not None:
+            if msg.utime == self.last_utime:
+                return "stale"
+            if msg.utime < self.last_utime:
+                return "out_of_order"
+            k = self._tick_of(msg.utime)
+            if k <= self.k:
+                return "late"  # newer than the last status used, but the controller free-ran past it
+        return None
+
+    def _tick_of(self, utime) -> int:
+        return int(round((utime - self.utime0) * 1e-6 / self.period))
+
+    def _event(self, event, reason):
+        self.events.append(dict(t=round(self.t, 9), event=event, reason=reason))
+
+    REASONS = {
+        "num_joints": "a status with the wrong num_joints",
+        "nonfinite": "a status with a non-finite field",
+        "stale": "a status whose utime has not advanced (stale)",
+        "out_of_order": "a status older than the last one (out-of-order utime)",
+        "undecodable": "an undecodable status message",
+        "status_lost": "no status for longer than lcm.max_free_run_periods",
+    }
+
+    def _hold(self, problem):
+        if self._holding != problem:
+            if self._holding is not None:
+                self._event(f"lcm_hold_{self._holding} off", "usable statuses again")
+            self._event(f"lcm_hold_{problem} on", self.REASONS[problem] + ": the controller holds "
+                        "(no step; the last command is sent again)")
+            self._holding = problem
+        if self.started:
+            self.command_publisher.ForcedPublish(self._cmd_ctx)
+            self.counts["commands"] += 1
+
+    def poll(self) -> bool:
+        """Handle the statuses received since the last call; returns True if the
+        controller stepped (and published a command)."""
+        self.received_this_poll = False
+        if not self._pending:
+            return False
+        pending, self._pending = self._pending, []
+        problems = []
+        for msg in pending:
+            self.counts["statuses"] += 1
+            problem = self._classify(msg)
+            if problem == "no_utime":
+                self.counts["waiting_no_utime"] += 1
+            elif problem:
+                self.counts[problem] += 1
+            problems.append(problem)
+        self.received_this_poll = True
+        latest, problem = pending[-1], problems[-1]
+        if problem == "no_utime":
+            return False
+        if problem == "late":
+            return False
+        if problem:
+            self._hold(problem)
+            return False
+        if self._holding is not None:
+            self._event(f"lcm_hold_{self._holding} off", "usable statuses again")
+            self._holding = None
+        if not self.started:
+            self._start(latest)
+            k = 0
+        else:
+            k = self._tick_of(latest.utime)
+            if k > self.k + 1:
+                self.counts["gaps"] += 1
+        self.last_utime = latest.utime
+        self._free_runs = 0
+        self._advance(k)
+        return True
+
+    def free_run(self) -> bool:
+        """Step one period without a new status (none arrived in time): the
+        estimator repeats its last estimate (its data are held, see
+        SampleAlignment), the IK steps, and the command stream does not stall.
+        At most ``lcm.max_free_run_periods`` in a row; then the controller holds
+        (no step) until a status comes. Returns True if it stepped."""
+        if not self.started:
+            return False
+        if self._free_runs >= self.config.max_free_run_periods:
+            if self._holding != "status_lost":
+                self._hold("status_lost")
+            return False
+        self._free_runs += 1
+        self.counts["free_runs"] += 1
+        self._advance(self.k + 1)
+        return True
+
+    def _start(self, msg):
+        q = np.asarray(msg.joint_position_measured)
+        err = float(np.max(np.abs(q - self.q0)))
+        if err > self.config.start_tolerance_rad:
+            raise ControllerStartError(
+                f"the robot is {err:.4f} rad from the scenario's start pose (joint "
+                f"{int(np.argmax(np.abs(q - self.q0))) + 1}); allowed: lcm.start_tolerance_rad = "
+                f"{self.config.start_tolerance_rad} rad. Move it to the start pose first: the IK starts there.")
+        self.utime0 = msg.utime
+        self.context.SetTime(0.0)
+        self.simulator.Initialize()
+        self.started = True
+
+    def _advance(self, k: int):
+        t = k * self.period
+        if k > 0:
+            self.simulator.AdvanceTo(t)
+        self.counts["ticks_advanced"] += k - max(self.k, 0) if self.k >= 0 else 1
+        self.k, self.t = k, t
+        self.telemetry_publisher.ForcedPublish(self._tel_ctx)  # the signals at t, before its updates
+        self.simulator.AdvancePendingEvents()
+        self.command_publisher.ForcedPublish(self._cmd_ctx)
+        self.counts["steps"] += 1
+        self.counts["commands"] += 1
+        if self.link is not None:
+            self.link.tick(t)
+
+    def signals(self) -> dict:
+        out = {}
+        for name, sink in self.loggers.items():
+            log = sink.FindLog(self.context)
+            out[name] = (log.sample_times(), log.data().T)
+        return out

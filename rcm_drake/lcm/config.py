@@ -1,0 +1,106 @@
+"""The ``lcm`` section of a scenario: channel names, the simulated driver's
+behaviour and the message-level faults of each channel (see docs/lcm.md)."""
+import math
+from dataclasses import dataclass, field
+
+from rcm_drake.core.checks import bad, nonneg, positive
+
+from rcm_drake.lcm.links import LinkFaults, validate_link_faults
+
+__all__ = ["ChannelsConfig", "DriverConfig", "FaultsConfig", "LcmConfig", "validate_lcm_config",
+           "IIWA_STATUS_PERIOD_S"]
+
+#: pydrake.manipulation.kIiwaLcmStatusPeriod, the FRI send period in position mode.
+IIWA_STATUS_PERIOD_S = 0.005
+
+
+@dataclass
+class ChannelsConfig:
+    """LCM channels. ``status``/``command``: Drake's iiwa driver (lcmt_iiwa_status
+    / lcmt_iiwa_command); ``ft``: drake.lcmt_force_torque; ``truth``: the
+    simulated driver's ground truth (lcmt_drake_signal; absent on hardware);
+    ``telemetry``: the controller's own signals (lcmt_drake_signal)."""
+
+    status: str = "IIWA_STATUS"
+    command: str = "IIWA_COMMAND"
+    ft: str = "FT_SENSOR"
+    truth: str = "RCM_SIM_TRUTH"
+    telemetry: str = "RCM_CONTROL"
+
+
+@dataclass
+class DriverConfig:
+    """The simulated driver's behaviour (drake-iiwa-driver's, see docs/lcm.md).
+
+    ``status_period_s``: status period (5 ms, FRI position mode).
+    ``invalid_utime_samples``: the first statuses carry utime = -1 (200 in the
+    real driver, its clock synchronisation); the simulated driver sends them
+    before t = 0 with the plant at rest.
+    ``command_guard_s``: a command received within this time of the first
+    status aborts the driver (0.25 s).
+    ``joint_limit_margin_deg``: commands are clamped to the joint limits minus
+    this (1 degree)."""
+
+    status_period_s: float = IIWA_STATUS_PERIOD_S
+    invalid_utime_samples: int = 200
+    command_guard_s: float = 0.25
+    joint_limit_margin_deg: float = 1.0
+
+
+@dataclass
+class FaultsConfig:
+    """Message-level faults per channel (sender side): status and F/T from the
+    driver, command from the controller."""
+
+    status: LinkFaults = field(default_factory=LinkFaults)
+    command: LinkFaults = field(default_factory=LinkFaults)
+    ft: LinkFaults = field(default_factory=LinkFaults)
+
+
+@dataclass
+class LcmConfig:
+    """``start_tolerance_rad``: the controller refuses to start when the first
+    measured position is further than this from the scenario's start pose (its IK
+    starts there). ``max_free_run_periods``: when no status arrives in a period,
+    the controller steps anyway with its last data (the estimate repeats, the
+    command stream does not stall), at most this many periods in a row; then it
+    holds (0: always hold)."""
+
+    channels: ChannelsConfig = field(default_factory=ChannelsConfig)
+    driver: DriverConfig = field(default_factory=DriverConfig)
+    faults: FaultsConfig = field(default_factory=FaultsConfig)
+    start_tolerance_rad: float = 0.01
+    max_free_run_periods: int = 2
+
+
+def validate_lcm_config(c: LcmConfig, where: str = "lcm") -> None:
+    for name in ("status", "command", "ft", "truth", "telemetry"):
+        v = getattr(c.channels, name)
+        if not (isinstance(v, str) and v and v.isprintable() and " " not in v):
+            bad(f"{where}.channels.{name}", v, "a non-empty channel name without spaces")
+    names = [getattr(c.channels, n) for n in ("status", "command", "ft", "truth", "telemetry")]
+    if len(set(names)) != len(names):
+        bad(f"{where}.channels", names, "five different channel names")
+    d = c.driver
+    T = d.status_period_s
+    positive(f"{where}.driver.status_period_s", T)
+    ms = T * 1e3
+    if not (abs(ms - round(ms)) < 1e-9 and 1 <= round(ms) <= 100):
+        bad(f"{where}.driver.status_period_s", T, "a whole number of milliseconds in [0.001, 0.1] s")
+    n = d.invalid_utime_samples
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        bad(f"{where}.driver.invalid_utime_samples", n, "an integer >= 0")
+    nonneg(f"{where}.driver.command_guard_s", d.command_guard_s)
+    if n * T < d.command_guard_s - 1e-12:
+        bad(f"{where}.driver.invalid_utime_samples", n,
+            f"at least command_guard_s / status_period_s = {math.ceil(d.command_guard_s / T - 1e-9)} "
+            "(a controller that waits for a valid utime then never trips the guard)")
+    m = d.joint_limit_margin_deg
+    if not (isinstance(m, (int, float)) and not isinstance(m, bool) and math.isfinite(m) and 0 <= m <= 10):
+        bad(f"{where}.driver.joint_limit_margin_deg", m, "a number in [0, 10] degrees")
+    for name in ("status", "command", "ft"):
+        validate_link_faults(getattr(c.faults, name), f"{where}.faults.{name}")
+    positive(f"{where}.start_tolerance_rad", c.start_tolerance_rad)
+    n = c.max_free_run_periods
+    if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= 10:
+        bad(f"{where}.max_free_run_periods", n, "an integer in [0, 10]")

@@ -1,0 +1,192 @@
+"""The controller Diagram: the control blocks configured from the scenario and
+wired by port name. The same Diagram runs against the simulated station and,
+through adapters, against a driver."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import Demultiplexer
+
+from rcm_drake.control.estimator import ESTIMATE_LAYOUT, RcmForceEstimator, payload_body_indices
+from rcm_drake.control.ik import AugmentedJacobianIK
+from rcm_drake.control.laws import REGISTRY as LAWS
+from rcm_drake.control.laws.interface import LAW_INPUTS
+from rcm_drake.control.selector import SELECTION_LAYOUT, GammaCaseSelector
+from rcm_drake.control.supervisor import SUPERVISION_LAYOUT, SafetySupervisor
+from rcm_drake.plant import names
+from rcm_drake.plant.station import RcmStation
+from rcm_drake.scenario import Scenario
+from rcm_drake.sensing.sensor_model import ForceLowPass
+from rcm_drake.sensing.tare import startup_tare
+from rcm_drake.sensing.payload_identification import estimator_payload_params
+from rcm_drake.sim.identification import identify
+
+
+def make_blocks(scenario: Scenario, station: RcmStation) -> dict:
+    """The four blocks of the paper (plus the baseline law), and the optional
+    force filter and safety supervisor, configured from the scenario, not yet
+    in a diagram. With estimator.tare_s > 0 the sensor is tared first (at rest
+    at the start pose, rcm_drake.sensing.tare)."""
+    s = scenario
+    plant, robot = station.control_plant, station.control_handles.robot
+    period = s.control_period_s
+    blocks = {}
+    tare = np.zeros(6)
+    payload = {}
+    if s.payload.source == "identified":  # identification before the loop; its bias is the tare
+        payload = estimator_payload_params(identify(s, station)[0])
+        tare = np.asarray(payload.pop("tare"))
+    elif s.estimator.tare_s > 0:
+        pc = plant.CreateDefaultContext()
+        M = plant.CalcSpatialInertia(pc, plant.GetFrameByName(names.SENSOR_FRAME),
+                                     payload_body_indices(plant))
+        tare = startup_tare(station, s.sensor, s.estimator.tare_s, period,
+                            M.get_mass(), M.get_com())
+    blocks["estimator"] = RcmForceEstimator(plant, robot, s.estimator, period=period, tare=tare, **payload)
+    blocks["selector"] = GammaCaseSelector(
+        s.selector, period=period, min_lateral_force_N=s.estimator.min_lateral_force_N)
+    if s.filter.cutoff_hz > 0 and math.isfinite(s.filter.cutoff_hz):
+        blocks["filter"] = ForceLowPass(s.filter.cutoff_hz, period=period)
+    blocks["rcm_law"] = LAWS[s.controller](s, station)
+    if s.supervisor.enabled:
+        blocks["supervisor"] = SafetySupervisor(s.supervisor, period=period)
+    blocks["ik"] = AugmentedJacobianIK(plant, robot, station.q0, s.ik, s.gains,
+                                       eta0=s.instrument.eta0, period=period)
+    for name, block in blocks.items():
+        block.set_name(name)
+    return blocks
+
+
+#: Outputs of the blocks the controller diagram exports: (block, port).
+CONTROLLER_OUTPUTS = {
+    "robot_desired_state": ("ik", "robot_desired_state"),
+    "eta": ("ik", "eta"),
+    "x_rcm_W": ("ik", "x_rcm_W"),
+    "f_rcm_selected_W": ("selector", "f_rcm_hat_W"),
+    "case": ("selector", "case"),
+    "f_rcm_case1_W": ("estimator", "f_rcm_case1_W"),
+    "f_rcm_case2_W": ("estimator", "f_rcm_case2_W"),
+    "f_ins_case2_W": ("estimator", "f_ins_case2_W"),
+    "gamma_hat": ("estimator", "gamma_hat"),
+    "lateral_force": ("estimator", "lateral_force"),
+    "estimate_held": ("estimator", "estimate_held"),
+    "v_rcm_cmd_W": ("rcm_law", "v_rcm_cmd_W"),
+    "supervisor_status": ("supervisor", "status"),
+    # a law's own signals (an observer's estimates, a tracker's measurement), when it has them
+    "x_trocar_hat_W": ("rcm_law", "x_trocar_hat_W"),
+    "v_trocar_hat_W": ("rcm_law", "v_trocar_hat_W"),
+    "K_env_hat": ("rcm_law", "K_env_hat"),
+    "B_env_hat": ("rcm_law", "B_env_hat"),
+    "observer_status": ("rcm_law", "observer_status"),
+}
+
+
+class RcmController(Diagram):
+    """The paper's controller as one subsystem: estimator (with the start-up
+    tare) ->
+    selector -> [low-pass ->] admittance law (or the fixed-RCM baseline) ->
+    [safety supervisor ->] augmented-Jacobian IK. Bracketed blocks are
+    optional (scenario sections filter, supervisor).
+
+    Inputs: ``ft_wrench_S``, ``robot_state``, ``robot_acceleration`` (from the
+    station), ``sensor_status`` (3, optional, from the sensor model),
+    ``x_ins_desired_W``, ``v_ins_desired_W`` (the tip's path).
+    Outputs: ``robot_desired_state`` (to the station's servo) and the blocks'
+    signals: ``f_rcm_hat_W`` (the estimate the RCM law uses: selected, then
+    filtered), ``f_rcm_selected_W``, ``case``, ``gamma_hat``, ``eta``,
+    ``supervisor_status``, ... The blocks themselves are in ``blocks``.
+    """
+
+    def __init__(self, scenario: Scenario, station: RcmStation):
+        Diagram.__init__(self)
+        builder = DiagramBuilder()
+        self.blocks = b = make_blocks(scenario, station)
+        for block in b.values():
+            builder.AddSystem(block)
+        out = PortSource(builder, b)
+        est, sel, law, ik = b["estimator"], b["selector"], b["rcm_law"], b["ik"]
+        c = builder.Connect
+        for name in ("robot_state", "robot_acceleration"):
+            builder.ExportInput(est.GetInputPort(name), name)
+        builder.ExportInput(est.GetInputPort("ft_wrench_S"), "ft_wrench_S")
+        c(out("ik", "eta"), est.GetInputPort("eta"))
+        for name in ("gamma_hat", "lateral_force", "f_rcm_case1_W", "f_rcm_case2_W"):
+            c(out("estimator", name), sel.GetInputPort(name))
+        c(out("ik", "eta"), sel.GetInputPort("eta"))
+        f_rcm_hat = out("selector", "f_rcm_hat_W")
+        if "filter" in b:
+            c(f_rcm_hat, b["filter"].GetInputPort("f_in_W"))
+            f_rcm_hat = b["filter"].GetOutputPort("f_out_W")
+        builder.ExportOutput(f_rcm_hat, "f_rcm_hat_W")
+        # The law interface (rcm_drake.control.laws.interface): every input by name.
+        law_sources = {
+            "f_rcm_hat_W": f_rcm_hat,
+            "d_ins_W": out("estimator", "d_ins_W"),
+            "x_rcm_W": out("ik", "x_rcm_W"),
+            "eta": out("ik", "eta"),
+            "case": out("selector", "case"),
+            "gamma_hat": out("estimator", "gamma_hat"),
+            "x_ee_W": out("estimator", "x_ee_W"),
+            "estimate_held": out("estimator", "estimate_held"),
+            "lateral_force": out("estimator", "lateral_force"),
+        }
+        for name in LAW_INPUTS:
+            if name in law_sources:
+                c(law_sources[name], law.GetInputPort(name))
+            else:  # measured from outside the controller (e.g. a trocar tracker)
+                builder.ExportInput(law.GetInputPort(name), name)
+        if "supervisor" in b:
+            sup = b["supervisor"]
+            c(law.GetOutputPort("v_rcm_cmd_W"), sup.GetInputPort("v_rcm_cmd_W"))
+            c(f_rcm_hat, sup.GetInputPort("f_rcm_hat_W"))
+            c(out("estimator", "f_ins_case2_W"), sup.GetInputPort("f_ins_hat_W"))
+            c(out("estimator", "estimate_held"), sup.GetInputPort("estimate_held"))
+            builder.ExportInput(sup.GetInputPort("sensor_status"), "sensor_status")
+            c(out("supervisor", "v_rcm_cmd_safe_W"), ik.GetInputPort("v_rcm_cmd_W"))
+            c(out("supervisor", "hold"), ik.GetInputPort("hold"))
+        else:
+            c(law.GetOutputPort("v_rcm_cmd_W"), ik.GetInputPort("v_rcm_cmd_W"))
+        builder.ExportInput(ik.GetInputPort("x_ins_desired_W"), "x_ins_desired_W")
+        builder.ExportInput(ik.GetInputPort("v_ins_desired_W"), "v_ins_desired_W")
+        for name, (key, port) in CONTROLLER_OUTPUTS.items():
+            if key in b and b[key].HasOutputPort(port):
+                builder.ExportOutput(out(key, port), name)
+        builder.BuildInto(self)
+        self.set_name("rcm_controller")
+
+
+#: Blocks whose per-step computation is one packed output: block key -> (packed
+#: output port name, its layout: part name -> size). Each part is also a named
+#: output of the block with the same value (a slice computed in Python when
+#: evaluated); the controller takes the parts from a C++ Demultiplexer instead, so
+#: a block costs one Python output callback per step, not one per part.
+PACKED_OUTPUTS = {
+    "estimator": ("estimate", ESTIMATE_LAYOUT),
+    "selector": ("selection", SELECTION_LAYOUT),
+    "supervisor": ("supervision", SUPERVISION_LAYOUT),
+}
+
+
+class PortSource:
+    """``out(block_key, port_name)``: the output port to connect for that block's
+    named output. For a block of :data:`PACKED_OUTPUTS` it is the part's output of
+    a Demultiplexer on the packed port (added to ``builder`` on first use); else the
+    block's own port."""
+
+    def __init__(self, builder: DiagramBuilder, blocks: dict):
+        self._builder, self._blocks, self._split = builder, blocks, {}
+
+    def __call__(self, key: str, name: str):
+        block = self._blocks[key]
+        if key not in PACKED_OUTPUTS:
+            return block.GetOutputPort(name)
+        packed, layout = PACKED_OUTPUTS[key]
+        if name not in layout:
+            return block.GetOutputPort(name)
+        if key not in self._split:
+            demux = self._builder.AddNamedSystem(f"{key}_split", Demultiplexer(list(layout.values())))
+            self._builder.Connect(block.GetOutputPort(packed), demux.get_input_port())
+            self._split[key] = demux
+        return self._split[key].get_output_port(list(layout).index(name))
