@@ -9,8 +9,6 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from rcm_drake.plant import names
-from rcm_drake.plant.station import RcmStation, StationConfig
 from rcm_drake.analysis.axial_information import (
     axial_crlb,
     sensor_rotations,
@@ -18,6 +16,8 @@ from rcm_drake.analysis.axial_information import (
 )
 from rcm_drake.analysis.metrics import steady_mask
 from rcm_drake.outputs.run_folder import run_scenario
+from rcm_drake.plant import names
+from rcm_drake.plant.station import RcmStation, StationConfig
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 
 

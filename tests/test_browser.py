@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 from rcm_drake.outputs import browser
-from rcm_drake.sim.rcm_scene import ERROR_MAGNIFICATION
 from rcm_drake.outputs.report import write_sweep_report
 from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
+from rcm_drake.sim.rcm_scene import ERROR_MAGNIFICATION
 
 if browser.find_chromium() is None:
     pytest.skip("chromium not installed (Debian: apt-get install -y chromium); the browser "

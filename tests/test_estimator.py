@@ -11,13 +11,14 @@ import logging
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce, MultibodyPlant
 
 from rcm_drake.control.estimator import EstimatorConfig, RcmForceEstimator
-from rcm_drake.plant.station import ROBOTS, StationConfig, add_surgical_setup, make_control_plant
 from rcm_drake.plant import names
+from rcm_drake.plant.station import ROBOTS, StationConfig, add_surgical_setup, make_control_plant
 
 CFG = StationConfig()
 L = CFG.instrument.length_m

@@ -4,14 +4,14 @@ real sensor model at ATI Gamma noise with its tare)."""
 import numpy as np
 import pytest
 
+from rcm_drake.analysis import metrics as M
 from rcm_drake.cli import main
 from rcm_drake.control.laws import REGISTRY
 from rcm_drake.control.laws.admittance import AdmittanceLaw
 from rcm_drake.control.laws.hybrid.law import HybridConfig, HybridLaw, hybrid_velocity
+from rcm_drake.control.laws.hybrid.observer import OBSERVER_STATUS_NAMES
 from rcm_drake.control.laws.interface import LAW_INPUTS
 from rcm_drake.control.laws.oracle import OracleConfig, OracleLaw
-from rcm_drake.control.laws.hybrid.observer import OBSERVER_STATUS_NAMES
-from rcm_drake.analysis import metrics as M
 from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 

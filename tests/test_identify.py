@@ -9,8 +9,13 @@ import pytest
 from rcm_drake.control.estimator import RcmForceEstimator
 from rcm_drake.plant.station import RcmStation
 from rcm_drake.scenario import DIAGRAMS_DIR, ScenarioError, load_scenario, station_config
-from rcm_drake.sensing.payload_identification import (identification_poses, identify_for_scenario,
-                                                      identify_payload, regressor, static_readings)
+from rcm_drake.sensing.payload_identification import (
+    identification_poses,
+    identify_for_scenario,
+    identify_payload,
+    regressor,
+    static_readings,
+)
 
 NOISE = ["sensor.enabled=true", "sensor.noise_scale=1.0", "sensor.seed=1",
          "sensor.bias=[0.01, -0.02, 0.005, 0.3, -0.2, 0.5]"]
@@ -118,8 +123,8 @@ def test_measured_inputs_with_identified_payload_under_gamma_noise():
     """breathing_iiwa over LCM (5 ms) with measured-only inputs, the identified
     payload and 1x Gamma noise: stable at the paper's gains, steady RCM error
     <= 0.4 mm; the inertial compensation's residual against the ideal one is small."""
-    from rcm_drake.studies.lcm_bench import compensation_residual
     from rcm_drake.hardware.session import run_via_lcm
+    from rcm_drake.studies.lcm_bench import compensation_residual
 
     s = load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml", overrides=[
         "duration_s=4", "control_period_s=0.005", "controller_inputs.mode=measured",

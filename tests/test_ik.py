@@ -3,13 +3,14 @@ singularities, the role of eta, and bad input."""
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from pydrake.multibody.tree import JacobianWrtVariable
 
 from rcm_drake.control.gains import GainsConfig
 from rcm_drake.control.ik import AugmentedJacobianIK, IKConfig
-from rcm_drake.plant.station import StationConfig, make_control_plant, solve_start_pose
 from rcm_drake.plant import names
+from rcm_drake.plant.station import StationConfig, make_control_plant, solve_start_pose
 
 CFG = StationConfig()
 L = CFG.instrument.length_m

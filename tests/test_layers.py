@@ -28,13 +28,13 @@ def package_modules(root: Path = PACKAGE) -> dict:
     return {module_name(p, root): p for p in sorted(root.rglob("*.py"))}
 
 
-def own_imports(path: Path, modules: dict, top: str = "rcm_drake"):
+def own_imports(path: Path, modules: dict, root: Path = PACKAGE):
     """(imported module, line, is_function_level, comment on the line) for each import of
     the package's own modules in ``path``; ``from pkg import name`` counts as an import
     of the submodule pkg.name when that is a module, else of pkg."""
     tree = ast.parse(path.read_text(encoding="utf-8"))
     lines = path.read_text(encoding="utf-8").splitlines()
-    here = module_name(path, PACKAGE if top == "rcm_drake" else path.parents[0])
+    here, top = module_name(path, root), root.name
     is_pkg = path.name == "__init__.py"
     found = []
 
@@ -80,7 +80,7 @@ def violations(root: Path = PACKAGE) -> list[str]:
         if len(parts) > 1 and parts[1] not in LAYERS:
             problems.append(f"{mod}: subpackage {parts[1]!r} is not one of the layers {LAYERS}")
             continue
-        for target, line, nested, comment in own_imports(path, modules, top):
+        for target, line, nested, comment in own_imports(path, modules, root):
             if target not in modules:
                 problems.append(f"{path.name}:{line}: {target} is not a module of the package")
                 continue

@@ -9,13 +9,23 @@ from drake import lcmt_drake_signal, lcmt_force_torque, lcmt_iiwa_command, lcmt_
 from pydrake.common.value import AbstractValue
 from pydrake.lcm import DrakeLcm
 
-from rcm_drake.control.inputs import acceleration_from_command, acceleration_from_velocity, servo_acceleration_model
+from rcm_drake.control.inputs import (
+    acceleration_from_command,
+    acceleration_from_velocity,
+    servo_acceleration_model,
+)
+from rcm_drake.hardware.sim_driver import DriverClock
+from rcm_drake.lcm.alignment import CommandInForce, SampleAlignment, SampleHold
 from rcm_drake.lcm.links import FaultWindow, FaultyLink, LinkFaults
 from rcm_drake.lcm.log import LcmLogWriter, read_log
-from rcm_drake.lcm.alignment import CommandInForce, SampleAlignment, SampleHold
-from rcm_drake.lcm.messages import (FtReceiver, FtSender, SignalReceiver, SignalSender, command_problem,
-                                   status_problem)
-from rcm_drake.hardware.sim_driver import DriverClock
+from rcm_drake.lcm.messages import (
+    FtReceiver,
+    FtSender,
+    SignalReceiver,
+    SignalSender,
+    command_problem,
+    status_problem,
+)
 from rcm_drake.plant.measured_signals import MeasuredJointSignals, velocity_filter_alpha
 
 T = 0.005

@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from rcm_drake.studies.lcm_bench import FAULTS_LATENCY_DROPS, compare_runs
 from rcm_drake.hardware.session import run_via_lcm
 from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
+from rcm_drake.studies.lcm_bench import FAULTS_LATENCY_DROPS, compare_runs
 
 T5 = "control_period_s=0.005"
 #: tip_contact_iiwa with the tip force early enough for a short run (case 2 in it).
@@ -95,8 +95,9 @@ def test_cli_run_via_lcm_and_from_log_reproduce_the_run(tmp_path):
 
     # A hardware-like log (no ground-truth channel): the metrics that need it are null,
     # the others are computed from the measured joint state.
-    from rcm_drake.lcm.log import LcmLogWriter
     from pydrake.lcm import DrakeLcm
+
+    from rcm_drake.lcm.log import LcmLogWriter
     bus = DrakeLcm("memq://")
     writer = LcmLogWriter(bus, tmp_path / "hw.lcmlog")
     for event in read_log(out / "session.lcmlog"):

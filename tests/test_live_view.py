@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from rcm_drake.cli import main
-from rcm_drake.sim.rcm_scene import RcmScene, scenario_camera_pose
 from rcm_drake.outputs.replay import shared_meshcat
-from rcm_drake.sim.closed_loop import build_closed_loop
 from rcm_drake.outputs.run_folder import collect_signals, run_scenario, simulate
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
+from rcm_drake.sim.closed_loop import build_closed_loop
+from rcm_drake.sim.rcm_scene import RcmScene, scenario_camera_pose
 
 OVERRIDES = ["duration_s=0.5", "output.replay=false", "trocar_motion.frequency_hz=0.5"]
 

@@ -9,6 +9,9 @@ import numpy as np
 import pytest
 
 from rcm_drake.analysis import metrics as M
+from rcm_drake.outputs.replay import shared_meshcat, write_replay
+from rcm_drake.outputs.run_folder import run_scenario
+from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 from rcm_drake.sim.rcm_scene import (
     RcmScene,
     camera_pose,
@@ -17,9 +20,6 @@ from rcm_drake.sim.rcm_scene import (
     scenario_camera_pose,
     torus_mesh,
 )
-from rcm_drake.outputs.replay import shared_meshcat, write_replay
-from rcm_drake.outputs.run_folder import run_scenario
-from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 
 
 @pytest.fixture(scope="module")

@@ -307,8 +307,8 @@ def test_drake_configs_and_new_fields_are_checked_at_load(override, field, allow
 def test_plant_and_simulator_configs_reach_drake_and_the_blocks_get_their_configs():
     from pydrake.systems.analysis import ExtractSimulatorConfig
 
-    from rcm_drake.sim.closed_loop import build_closed_loop
     from rcm_drake.outputs.run_folder import make_simulator
+    from rcm_drake.sim.closed_loop import build_closed_loop
 
     s = load_scenario(MAIN, ["duration_s=0.1", "plant.time_step=0.0005",
                              "simulator.target_realtime_rate=3.0", "simulator.max_step_size=0.05",

@@ -20,7 +20,8 @@ import typing
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, event, given, settings, strategies as st
+from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
 from pydrake.common.yaml import yaml_dump, yaml_load_data
 
 from rcm_drake import cli

@@ -2,9 +2,8 @@
 the start pose come out of Drake's physics and agree with statics."""
 import numpy as np
 import pytest
-from pydrake.systems.analysis import Simulator
-
 from pydrake.multibody.plant import MultibodyPlantConfig
+from pydrake.systems.analysis import Simulator
 
 from rcm_drake.plant import names
 from rcm_drake.plant.abdominal_wall import EnvironmentConfig

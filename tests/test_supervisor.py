@@ -5,11 +5,17 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from rcm_drake.control.supervisor import (
+    STATUS_NAMES,
+    SafetySupervisor,
+    SupervisorConfig,
+    SupervisorState,
+    events_from_status,
+)
 from rcm_drake.sensing.sensor_model import SENSOR_STATUS_NAMES
-from rcm_drake.control.supervisor import (STATUS_NAMES, SafetySupervisor, SupervisorConfig, SupervisorState,
-                                          events_from_status)
 
 IDX = {name: i for i, name in enumerate(STATUS_NAMES)}
 V_OK = np.array([0.01, -0.02, 0.005])  # 2.3 cm/s, below the cap

@@ -16,6 +16,7 @@ import pytest
 
 from rcm_drake.cli import main
 from rcm_drake.control.laws import REGISTRY
+from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 from rcm_drake.studies.sweep import (
     MARKER,
     WALL_TIME_FIELDS,
@@ -24,7 +25,6 @@ from rcm_drake.studies.sweep import (
     override_text,
     run_sweep,
 )
-from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 BREATHING = DIAGRAMS_DIR / "breathing_iiwa.yaml"

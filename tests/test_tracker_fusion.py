@@ -10,7 +10,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ZeroOrderHold
 
-from rcm_drake.core.checks import ScenarioError
+from rcm_drake.analysis import metrics as M
 from rcm_drake.control.laws.hybrid.observer import (
     OBSERVER_STATUS_NAMES,
     ObserverConfig,
@@ -18,11 +18,11 @@ from rcm_drake.control.laws.hybrid.observer import (
     tracker_axial_measurement,
     tracker_frame,
 )
-from rcm_drake.analysis import metrics as M
+from rcm_drake.core.checks import ScenarioError
 from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 from rcm_drake.sensing.trocar_tracker import TrackerConfig
-from tests.test_observer import ETA, L, N0, X0, Scene
+from tests.test_observer import ETA, N0, X0, L, Scene
 
 T = 0.001
 FUSED = OBSERVER_STATUS_NAMES.index("tracker_fused")

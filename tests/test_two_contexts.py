@@ -3,8 +3,8 @@ exactly what it gives alone (no state or scratch shared through the systems)."""
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from rcm_drake.sim.closed_loop import build_closed_loop, seed_context
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
+from rcm_drake.sim.closed_loop import build_closed_loop, seed_context
 
 DURATION = 1.0
 CHUNK = 0.05

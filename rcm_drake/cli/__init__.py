@@ -7,20 +7,15 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from rcm_drake.outputs.run_folder import run_scenario
-from rcm_drake.scenario import load_scenario
-from rcm_drake.cli.lcm_commands import cmd_run_via_lcm
+
+from rcm_drake.cli.lcm_commands import add_commands, cmd_run_via_lcm
+from rcm_drake.outputs.browser import add_screenshot_parser, screenshot_command
 from rcm_drake.outputs.replay import shared_meshcat
-from rcm_drake.outputs.browser import screenshot_command
-from rcm_drake.scenario import dump_scenario
-from rcm_drake.scenario import list_scenarios
+from rcm_drake.outputs.run_folder import run_scenario
+from rcm_drake.scenario import ScenarioError, dump_scenario, list_scenarios, load_scenario
 from rcm_drake.studies.bench import run_bench
-from rcm_drake.studies.sweep import sweep_command
-from rcm_drake.outputs.browser import add_screenshot_parser
-from rcm_drake.studies.sweep import SWEEP_HELP
+from rcm_drake.studies.sweep import SWEEP_HELP, sweep_command
 from rcm_drake.studies.sweep import add_arguments as add_sweep_arguments
-from rcm_drake.cli.lcm_commands import add_commands
-from rcm_drake.scenario import ScenarioError
 
 RUN_HELP = """\
 Simulate one scenario (a YAML file, see diagrams/) and write to --out DIR:

@@ -3,20 +3,14 @@
 import json
 import sys
 from pathlib import Path
-from rcm_drake.scenario import load_scenario
-from rcm_drake.hardware.session import lcm_scenario
-from rcm_drake.scenario import ScenarioError
-from rcm_drake.lcm.log import LcmLogWriter
-from rcm_drake.hardware.session import run_driver_loop
-from rcm_drake.hardware.sim_driver import SimDriver
-from rcm_drake.hardware.lcm_controller import ControllerStartError
-from rcm_drake.hardware.lcm_controller import LcmController
-from rcm_drake.hardware.session import run_control_loop
-from rcm_drake.hardware.session import run_via_lcm
-from rcm_drake.hardware.sim_driver import DriverAborted
+
 from rcm_drake.hardware.from_log import from_log
-from rcm_drake.sim.identification import identify_for_scenario
-from rcm_drake.sim.identification import report_text
+from rcm_drake.hardware.lcm_controller import ControllerStartError, LcmController
+from rcm_drake.hardware.session import lcm_scenario, run_control_loop, run_driver_loop, run_via_lcm
+from rcm_drake.hardware.sim_driver import DriverAborted, SimDriver
+from rcm_drake.lcm.log import LcmLogWriter
+from rcm_drake.scenario import ScenarioError, load_scenario
+from rcm_drake.sim.identification import identify_for_scenario, report_text
 
 __all__ = ["add_commands", "cmd_run_via_lcm"]
 

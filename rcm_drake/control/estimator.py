@@ -15,9 +15,9 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable, ModelInstanceIndex
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from rcm_drake.core.checks import boolean, nonneg, positive
 from rcm_drake.control import equations as rm
 from rcm_drake.control.equations import _cross
+from rcm_drake.core.checks import boolean, nonneg, positive
 from rcm_drake.core.per_step import all_finite, declare_part_ports, declare_plant_context, plant_context
 from rcm_drake.plant import names
 

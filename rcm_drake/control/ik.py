@@ -17,9 +17,9 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, DiscreteStateIndex, LeafSystem, ValueProducer
 
-from rcm_drake.core.checks import bad, is_finite, nonneg, positive
 from rcm_drake.control import equations as rm
 from rcm_drake.control.gains import GainsConfig, validate_gains_config
+from rcm_drake.core.checks import bad, is_finite, nonneg, positive
 from rcm_drake.core.per_step import all_finite, declare_plant_context, plant_context
 from rcm_drake.plant import names
 from rcm_drake.plant.station import InstrumentConfig

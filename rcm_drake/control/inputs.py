@@ -45,8 +45,11 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, ConstantVectorSource, Demultiplexer, LinearSystem
 
 from rcm_drake.core.checks import bad, one_of, positive
-from rcm_drake.plant.measured_signals import DEFAULT_POSITION_RESOLUTION_RAD, velocity_filter_alpha
-from rcm_drake.plant.measured_signals import MeasuredJointSignals
+from rcm_drake.plant.measured_signals import (
+    DEFAULT_POSITION_RESOLUTION_RAD,
+    MeasuredJointSignals,
+    velocity_filter_alpha,
+)
 
 __all__ = ["ControllerInputsConfig", "validate_controller_inputs_config", "MODES",
            "ACCELERATION_METHODS", "servo_acceleration_model", "acceleration_from_command",

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from rcm_drake.core.checks import bad, nonneg, positive
 from rcm_drake.control.estimator import EstimatorConfig
+from rcm_drake.core.checks import bad, nonneg, positive
 from rcm_drake.core.per_step import all_finite, declare_part_ports, sample_index
 
 __all__ = ["SelectorConfig", "validate_selector_config", "GammaCaseSelector", "SELECTION_LAYOUT"]

@@ -22,17 +22,14 @@ from pathlib import Path
 import numpy as np
 from drake import lcmt_drake_signal, lcmt_force_torque, lcmt_iiwa_command, lcmt_iiwa_status
 
+from rcm_drake.analysis.metrics import compute_metrics, write_metrics
 from rcm_drake.lcm.log import read_log
 from rcm_drake.lcm.messages import ft_vector, signal_values
-from rcm_drake.sim.signals import GROUND_TRUTH_SIGNALS, assemble_signals
-from rcm_drake.plant.station import RcmStation
-from rcm_drake.scenario import station_config
-from rcm_drake.analysis.metrics import compute_metrics
-from rcm_drake.analysis.metrics import write_metrics
-from rcm_drake.outputs.run_folder import events
-from rcm_drake.scenario import ScenarioError
-from rcm_drake.scenario import load_scenario
 from rcm_drake.outputs.figures import write_figures
+from rcm_drake.outputs.run_folder import events
+from rcm_drake.plant.station import RcmStation
+from rcm_drake.scenario import ScenarioError, load_scenario, station_config
+from rcm_drake.sim.signals import GROUND_TRUTH_SIGNALS, assemble_signals
 
 __all__ = ["read_session", "signals_from_log", "from_log"]
 

@@ -43,17 +43,16 @@ from pydrake.systems.framework import DiagramBuilder, TriggerType
 from pydrake.systems.lcm import LcmPublisherSystem, LcmSubscriberSystem
 from pydrake.systems.primitives import Demultiplexer, LogVectorOutput, Multiplexer, TrajectorySource
 
-from rcm_drake.sim.controller import RcmController
 from rcm_drake.control.inputs import connect_derived_acceleration
-from rcm_drake.lcm.links import FaultyLink
+from rcm_drake.control.laws import REGISTRY
 from rcm_drake.lcm.alignment import CommandInForce, SampleAlignment, SampleHold
+from rcm_drake.lcm.links import FaultyLink
 from rcm_drake.lcm.messages import FtReceiver, SignalReceiver, SignalSender, status_problem
 from rcm_drake.plant.station import RcmStation, port_geometry
-from rcm_drake.sim.closed_loop import LOGGED
-from rcm_drake.scenario import station_config
+from rcm_drake.scenario import ScenarioError, station_config
 from rcm_drake.scenario.trajectories import tip_trajectory
-from rcm_drake.control.laws import REGISTRY
-from rcm_drake.scenario import ScenarioError
+from rcm_drake.sim.closed_loop import LOGGED
+from rcm_drake.sim.controller import RcmController
 
 __all__ = ["LcmController", "ControllerStartError", "TELEMETRY_PORTS"]
 

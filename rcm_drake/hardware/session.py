@@ -18,19 +18,17 @@ from pathlib import Path
 import numpy as np
 from pydrake.lcm import DrakeLcm
 
+from rcm_drake.analysis.metrics import compute_metrics, write_metrics
 from rcm_drake.hardware.lcm_controller import LcmController
-from rcm_drake.lcm.log import LcmLogWriter
-from rcm_drake.sim.signals import assemble_signals
 from rcm_drake.hardware.sim_driver import DriverAborted, SimDriver
-from rcm_drake.analysis.metrics import compute_metrics
-from rcm_drake.analysis.metrics import write_metrics
-from rcm_drake.outputs.run_folder import RunResult
-from rcm_drake.outputs.run_folder import events
-from rcm_drake.scenario import dump_scenario
+from rcm_drake.lcm.log import LcmLogWriter
 from rcm_drake.outputs.diagram_picture import write_diagram_svg
 from rcm_drake.outputs.figures import write_figures
 from rcm_drake.outputs.replay import write_replay
 from rcm_drake.outputs.report import write_run_report
+from rcm_drake.outputs.run_folder import RunResult, events
+from rcm_drake.scenario import dump_scenario
+from rcm_drake.sim.signals import assemble_signals
 
 __all__ = ["lcm_scenario", "LcmSession", "run_via_lcm", "run_driver_loop", "run_control_loop"]
 

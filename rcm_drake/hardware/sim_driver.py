@@ -56,9 +56,9 @@ from rcm_drake.lcm.links import FaultyLink, LinkFaults
 from rcm_drake.lcm.messages import FtSender, SignalSender, command_problem
 from rcm_drake.plant.measured_signals import MeasuredJointSignals
 from rcm_drake.plant.station import RcmStation
-from rcm_drake.sim.closed_loop import LOGGED, add_sources, seed_context
 from rcm_drake.scenario import station_config
 from rcm_drake.sensing.sensor_model import FtSensorModel
+from rcm_drake.sim.closed_loop import LOGGED, add_sources, seed_context
 
 __all__ = ["DriverAborted", "DriverClock", "SimDriver", "TRUTH_SIZES", "DRIVER_LOGGED"]
 

@@ -4,7 +4,6 @@ import math
 from dataclasses import dataclass, field
 
 from rcm_drake.core.checks import bad, nonneg, positive
-
 from rcm_drake.lcm.links import LinkFaults, validate_link_faults
 
 __all__ = ["ChannelsConfig", "DriverConfig", "FaultsConfig", "LcmConfig", "validate_lcm_config",

@@ -15,9 +15,9 @@ WebGL (Meshcat) runs on SwiftShader, Chromium's CPU renderer:
 """
 from __future__ import annotations
 
+import argparse
 import base64
 import json
-import argparse
 import os
 import re
 import select

@@ -29,8 +29,9 @@ from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams
 from pydrake.multibody.plant import AddMultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 
-from rcm_drake.plant.station import add_surgical_setup
 from rcm_drake.analysis import metrics as M
+from rcm_drake.plant.station import add_surgical_setup
+from rcm_drake.scenario import Scenario, station_config
 from rcm_drake.sim.rcm_scene import (
     ARROWS,
     ERROR_MAGNIFICATION,
@@ -44,7 +45,6 @@ from rcm_drake.sim.rcm_scene import (
     frame_camera,
     local_meshcat,
 )
-from rcm_drake.scenario import Scenario, station_config
 
 _meshcat = None
 

@@ -19,8 +19,8 @@ import math
 import re
 from pathlib import Path
 
-from rcm_drake.scenario import Scenario
 from rcm_drake.outputs.figures import FIGURES
+from rcm_drake.scenario import Scenario
 
 # --------------------------------------------------------------------------------------
 # The scenario in words

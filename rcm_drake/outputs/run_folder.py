@@ -11,18 +11,16 @@ from pathlib import Path
 import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
-from rcm_drake.sim.closed_loop import ClosedLoop, build_closed_loop
-from rcm_drake.sim.signals import collect_signals, shaft_kinematics  # noqa: F401 (re-exported)
-from rcm_drake.scenario import Scenario, dump_scenario
-from rcm_drake.analysis.metrics import compute_metrics
-from rcm_drake.analysis.metrics import write_metrics
+from rcm_drake.analysis.metrics import compute_metrics, write_metrics
+from rcm_drake.control.supervisor import STATUS_NAMES, events_from_status
 from rcm_drake.outputs.diagram_picture import write_diagram_svg
 from rcm_drake.outputs.figures import write_figures
 from rcm_drake.outputs.replay import write_replay
 from rcm_drake.outputs.report import write_run_report
+from rcm_drake.scenario import Scenario, dump_scenario
 from rcm_drake.sensing.sensor_model import SENSOR_STATUS_NAMES
-from rcm_drake.control.supervisor import STATUS_NAMES
-from rcm_drake.control.supervisor import events_from_status
+from rcm_drake.sim.closed_loop import ClosedLoop, build_closed_loop
+from rcm_drake.sim.signals import collect_signals, shaft_kinematics  # noqa: F401 (re-exported)
 
 
 @dataclass

@@ -7,7 +7,6 @@ throws at zero length and a bushing is fixed to both bodies. So this small
 LeafSystem computes it from the plant's state.
 """
 import copy
-
 from dataclasses import dataclass, field
 
 import numpy as np

@@ -9,7 +9,6 @@ from pydrake.systems.framework import LeafSystem
 from rcm_drake.plant import names
 
 
-
 class FtSensor(LeafSystem):
     """Ideal F/T reading from the weld ``ft_sensor_joint``.
 

@@ -23,20 +23,21 @@ from pathlib import Path
 from pydrake.common.yaml import yaml_dump, yaml_dump_typed, yaml_load_data, yaml_load_typed
 from pydrake.systems.analysis import SimulatorConfig
 
-from rcm_drake.core.checks import ScenarioError, bad, in_range, one_of, positive
 from rcm_drake.control.estimator import EstimatorConfig, validate_estimator_config
-from rcm_drake.control.laws.hybrid.law import HybridConfig, validate_hybrid_config
-from rcm_drake.control.laws.oracle import OracleConfig, validate_oracle_config
-from rcm_drake.control.laws.hybrid.observer import ObserverConfig, validate_observer_config
 from rcm_drake.control.gains import GainsConfig, validate_gains_config
 from rcm_drake.control.ik import IKConfig, validate_ik_config
 from rcm_drake.control.inputs import ControllerInputsConfig, validate_controller_inputs_config
-from rcm_drake.lcm.config import LcmConfig, validate_lcm_config
+from rcm_drake.control.laws import REGISTRY as LAWS
+from rcm_drake.control.laws.hybrid.law import HybridConfig, validate_hybrid_config
+from rcm_drake.control.laws.hybrid.observer import ObserverConfig, validate_observer_config
+from rcm_drake.control.laws.oracle import OracleConfig, validate_oracle_config
 from rcm_drake.control.selector import SelectorConfig, validate_selector_config
 from rcm_drake.control.supervisor import SupervisorConfig, validate_supervisor_config
+from rcm_drake.core.checks import ScenarioError, bad, in_range, one_of, positive
+from rcm_drake.lcm.config import LcmConfig, validate_lcm_config
 from rcm_drake.plant.station import StationConfig, validate_station_config
-from rcm_drake.scenario.run_config import OutputConfig, validate_output_config, validate_simulator_config
 from rcm_drake.scenario.breathing import resolve_relative_files
+from rcm_drake.scenario.run_config import OutputConfig, validate_output_config, validate_simulator_config
 from rcm_drake.scenario.trajectories import (
     ExternalForceConfig,
     TipTrajectoryConfig,
@@ -45,6 +46,7 @@ from rcm_drake.scenario.trajectories import (
     validate_tip_trajectory_config,
     validate_trocar_motion_config,
 )
+from rcm_drake.sensing.payload_identification import PayloadConfig, validate_payload_config
 from rcm_drake.sensing.sensor_model import (
     FilterConfig,
     SensorConfig,
@@ -52,8 +54,6 @@ from rcm_drake.sensing.sensor_model import (
     validate_sensor_config,
 )
 from rcm_drake.sensing.trocar_tracker import TrackerConfig, validate_tracker_config
-from rcm_drake.sensing.payload_identification import PayloadConfig, validate_payload_config
-from rcm_drake.control.laws import REGISTRY as LAWS
 
 DIAGRAMS_DIR = Path(__file__).resolve().parents[2] / "diagrams"
 

@@ -18,12 +18,12 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import (
     Adder,
     Demultiplexer,
-    ZeroOrderHold,
     DiscreteTimeDelay,
     MatrixGain,
     Multiplexer,
     PassThrough,
     RandomSource,
+    ZeroOrderHold,
 )
 
 from rcm_drake.core.checks import bad, in_range, nonneg

@@ -15,13 +15,13 @@ from pydrake.systems.primitives import (
     TrajectorySource,
 )
 
-from rcm_drake.sim.controller import RcmController
 from rcm_drake.control.inputs import wire_controller_inputs
 from rcm_drake.plant.station import RcmStation, port_geometry
 from rcm_drake.scenario import Scenario, station_config
-from rcm_drake.sensing.sensor_model import FtSensorModel
 from rcm_drake.scenario.trajectories import force_trajectory, tip_trajectory, trocar_trajectory
+from rcm_drake.sensing.sensor_model import FtSensorModel
 from rcm_drake.sensing.trocar_tracker import TrocarTracker
+from rcm_drake.sim.controller import RcmController
 from rcm_drake.sim.live_view import add_live_view
 
 

@@ -18,9 +18,9 @@ from rcm_drake.control.supervisor import SUPERVISION_LAYOUT, SafetySupervisor
 from rcm_drake.plant import names
 from rcm_drake.plant.station import RcmStation
 from rcm_drake.scenario import Scenario
+from rcm_drake.sensing.payload_identification import estimator_payload_params
 from rcm_drake.sensing.sensor_model import ForceLowPass
 from rcm_drake.sensing.tare import startup_tare
-from rcm_drake.sensing.payload_identification import estimator_payload_params
 from rcm_drake.sim.identification import identify
 
 

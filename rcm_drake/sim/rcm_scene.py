@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.geometry import Cylinder, Meshcat, MeshcatCone, MeshcatParams, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
+
 from rcm_drake.plant.station import port_geometry
 from rcm_drake.scenario import station_config
 

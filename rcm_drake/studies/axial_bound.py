@@ -8,8 +8,7 @@ import numpy as np
 from rcm_drake.analysis.axial_information import axial_crlb
 from rcm_drake.analysis.metrics import steady_mask
 from rcm_drake.outputs.run_folder import run_scenario
-from rcm_drake.scenario import DIAGRAMS_DIR
-from rcm_drake.scenario import load_scenario
+from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 
 #: The table of docs/axial_observability.md: (controller, noise_scale).
 TABLE_ROWS = (("adaptive", 1.0), ("adaptive", 3.0), ("hybrid", 1.0), ("hybrid", 3.0))

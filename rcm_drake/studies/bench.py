@@ -21,15 +21,15 @@ from pydrake.multibody.inverse_kinematics import (
     DoDifferentialInverseKinematics,
 )
 
-from rcm_drake.sim.controller import RcmController
-from rcm_drake.plant import names
-from rcm_drake.sim.closed_loop import build_closed_loop, build_plant_only
 from rcm_drake.analysis.metrics import first_order_rcm_error
 from rcm_drake.outputs.run_folder import run_scenario, simulate
-from rcm_drake.studies.sweep import bench_sweep, sweep_bench_lines
+from rcm_drake.plant import names
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
-from rcm_drake.studies.lcm_bench import lcm_bench
+from rcm_drake.sim.closed_loop import build_closed_loop, build_plant_only
+from rcm_drake.sim.controller import RcmController
 from rcm_drake.studies.compare_laws import run_comparison
+from rcm_drake.studies.lcm_bench import lcm_bench
+from rcm_drake.studies.sweep import bench_sweep, sweep_bench_lines
 
 MAIN = DIAGRAMS_DIR / "breathing_iiwa.yaml"
 

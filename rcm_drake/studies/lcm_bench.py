@@ -10,17 +10,14 @@ from pathlib import Path
 
 import numpy as np
 
-from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
-from rcm_drake.control.estimator import EstimatorConfig
-from rcm_drake.control.estimator import RcmForceEstimator
-from rcm_drake.analysis.metrics import lateral
-from rcm_drake.analysis.metrics import shaft_axis
+from rcm_drake.analysis.metrics import lateral, shaft_axis
+from rcm_drake.control.estimator import EstimatorConfig, RcmForceEstimator
+from rcm_drake.hardware.from_log import from_log
 from rcm_drake.hardware.session import run_via_lcm
 from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.plant.station import RcmStation
-from rcm_drake.scenario import station_config
+from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario, station_config
 from rcm_drake.sim.identification import identify_for_scenario
-from rcm_drake.hardware.from_log import from_log
 
 __all__ = ["compensation_residual", "compare_runs", "lcm_bench", "lcm_markdown", "FAULTS_LATENCY_DROPS",
            "NOISE"]

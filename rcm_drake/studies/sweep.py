@@ -67,16 +67,12 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_dump, yaml_load_data, yaml_load_typed
 
-from rcm_drake.core.checks import ScenarioError
+from rcm_drake.analysis.metrics import _clean, contact_mask
 from rcm_drake.control.laws import REGISTRY
-from rcm_drake.plant.station import ROBOTS
-from rcm_drake.scenario import DIAGRAMS_DIR
-from rcm_drake.scenario import list_scenarios
-from rcm_drake.scenario import load_scenario
-from rcm_drake.analysis.metrics import contact_mask
-from rcm_drake.analysis.metrics import _clean
+from rcm_drake.core.checks import ScenarioError
 from rcm_drake.outputs.run_folder import run_scenario
-from rcm_drake.scenario import dump_scenario
+from rcm_drake.plant.station import ROBOTS
+from rcm_drake.scenario import DIAGRAMS_DIR, dump_scenario, list_scenarios, load_scenario
 from rcm_drake.studies.sweep_figures import short, write_report
 
 __all__ = [

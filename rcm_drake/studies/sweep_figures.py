@@ -20,6 +20,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import LogNorm, Normalize
 from matplotlib.figure import Figure
+
 from rcm_drake.outputs import report
 
 __all__ = ["write_results_csv", "group_stats", "write_summary", "write_figures", "write_report"]

@@ -9,8 +9,8 @@ has the named inputs :data:`~.interface.LAW_INPUTS` and the output ``v_rcm_cmd_W
 from rcm_drake.control.laws.admittance import make_adaptive_law
 from rcm_drake.control.laws.fixed_rcm import make_fixed_rcm_law
 from rcm_drake.control.laws.hybrid.law import make_hybrid_law
-from rcm_drake.control.laws.oracle import make_oracle_law
 from rcm_drake.control.laws.interface import LAW_INPUTS, LAW_OUTPUT  # noqa: F401
+from rcm_drake.control.laws.oracle import make_oracle_law
 
 REGISTRY = {
     "adaptive": make_adaptive_law,  # the paper's projected admittance law

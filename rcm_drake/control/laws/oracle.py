@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from rcm_drake.core.checks import bad, nonneg, positive
 from rcm_drake.control.laws.interface import LAW_OUTPUT, declare_law_inputs
+from rcm_drake.core.checks import bad, nonneg, positive
 from rcm_drake.sensing.trocar_tracker import TrackerConfig
 
 __all__ = ["OracleConfig", "validate_oracle_config", "oracle_velocity", "OracleLaw",

@@ -39,13 +39,10 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
-from rcm_drake.core.checks import nonneg, positive
 from rcm_drake.control.laws.admittance import check_gain
+from rcm_drake.control.laws.hybrid.observer import OBSERVER_STATUS_NAMES, ObserverConfig, TrocarObserver
 from rcm_drake.control.laws.interface import LAW_INPUTS, LAW_OUTPUT, declare_law_inputs
-from rcm_drake.core.checks import bad
-from rcm_drake.control.laws.hybrid.observer import OBSERVER_STATUS_NAMES
-from rcm_drake.control.laws.hybrid.observer import ObserverConfig
-from rcm_drake.control.laws.hybrid.observer import TrocarObserver
+from rcm_drake.core.checks import bad, nonneg, positive
 from rcm_drake.plant.station import port_geometry
 
 __all__ = ["HybridConfig", "validate_hybrid_config", "hybrid_velocity", "HybridLaw",

@@ -100,11 +100,10 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from rcm_drake.core.checks import bad, in_range, nonneg, one_of, positive
 from rcm_drake.control.laws.interface import declare_law_inputs
+from rcm_drake.core.checks import bad, in_range, nonneg, one_of, positive
 from rcm_drake.sensing.sensor_model import lowpass_alpha
-from rcm_drake.sensing.trocar_tracker import TrackerConfig
-from rcm_drake.sensing.trocar_tracker import frame_steps
+from rcm_drake.sensing.trocar_tracker import TrackerConfig, frame_steps
 
 __all__ = [
     "ObserverConfig", "validate_observer_config", "TrocarObserver", "OBSERVER_STATUS_NAMES",
