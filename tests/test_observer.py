@@ -7,17 +7,9 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from rcm_drake.control.laws.hybrid.observer import (
-    OBSERVER_STATUS_NAMES,
-    ObserverConfig,
-    TrocarObserver,
-    butterworth_highpass_sos,
-    ca_model,
-    force_measurement,
-    kf_update,
-    lateral_basis,
-    sos_step,
-)
+from rcm_drake.control.laws.hybrid.kalman import ca_model, force_measurement, kf_update, lateral_basis
+from rcm_drake.control.laws.hybrid.observer import OBSERVER_STATUS_NAMES, ObserverConfig, TrocarObserver
+from rcm_drake.control.laws.hybrid.wall_identification import butterworth_highpass_sos, sos_step
 
 T = 0.001
 X0 = np.array([0.55, 0.0, 0.30])  # registered trocar position

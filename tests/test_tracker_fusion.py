@@ -11,11 +11,11 @@ from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ZeroOrderHold
 
 from rcm_drake.analysis import metrics as M
+from rcm_drake.control.laws.hybrid.kalman import tracker_axial_measurement
 from rcm_drake.control.laws.hybrid.observer import (
     OBSERVER_STATUS_NAMES,
     ObserverConfig,
     TrocarObserver,
-    tracker_axial_measurement,
     tracker_frame,
 )
 from rcm_drake.core.checks import ScenarioError

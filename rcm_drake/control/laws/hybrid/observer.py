@@ -100,17 +100,30 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
+from rcm_drake.control.laws.hybrid.kalman import (
+    ca_model,
+    force_measurement,
+    innovation_nis,
+    kf_predict,
+    kf_update,
+    kf_update_scalar,
+    lateral_basis,
+    tracker_axial_measurement,
+)
+from rcm_drake.control.laws.hybrid.wall_identification import (
+    butterworth_highpass_sos,
+    dynamic_stiffness,
+    excitation,
+    iv_rls_step,
+    sos_step,
+)
 from rcm_drake.control.laws.interface import declare_law_inputs
 from rcm_drake.core.checks import bad, in_range, nonneg, one_of, positive
 from rcm_drake.sensing.sensor_model import lowpass_alpha
 from rcm_drake.sensing.trocar_tracker import TrackerConfig, frame_steps
 
-__all__ = [
-    "ObserverConfig", "validate_observer_config", "TrocarObserver", "OBSERVER_STATUS_NAMES",
-    "ca_model", "kf_update_scalar", "kf_predict", "kf_update", "innovation_nis", "lateral_basis",
-    "force_measurement", "tracker_axial_measurement", "tracker_frame", "TRACKER_FUSION",
-    "excitation", "butterworth_highpass_sos", "sos_step", "iv_rls_step", "dynamic_stiffness",
-]
+__all__ = ["ObserverConfig", "validate_observer_config", "TrocarObserver", "OBSERVER_STATUS_NAMES",
+           "tracker_frame", "TRACKER_FUSION"]
 
 
 @dataclass
@@ -214,91 +227,6 @@ def validate_observer_config(c: ObserverConfig, where: str) -> None:
 TRACKER_FUSION = ("none", "axial")
 
 
-# --------------------------------------------------------------------------------------
-# Equations (plain numpy)
-# --------------------------------------------------------------------------------------
-def ca_model(T: float, q: float):
-    """(F, Q): constant-acceleration model of a 3-D point, state [x; v; a] (9), white
-    jerk of PSD q (m^2/s^5) over a step T (exact discretisation)."""
-    F1 = np.array([[1.0, T, T * T / 2], [0.0, 1.0, T], [0.0, 0.0, 1.0]])
-    Q1 = q * np.array([[T**5 / 20, T**4 / 8, T**3 / 6], [T**4 / 8, T**3 / 3, T**2 / 2],
-                       [T**3 / 6, T**2 / 2, T]])
-    I3 = np.eye(3)
-    return np.kron(F1, I3), np.kron(Q1, I3)
-
-
-def kf_predict(s, P, F, Q):
-    """Time update: ``(F s, F P F^T + Q)``."""
-    return F @ s, F @ P @ F.T + Q
-
-
-def innovation_nis(s, P, y, H, R):
-    """(innovation, S, NIS): the innovation ``y - H s``, its covariance
-    ``S = H P H^T + R`` and the normalised innovation squared ``nu^T S^-1 nu``
-    (chi-square with dim(y) degrees of freedom for a consistent filter)."""
-    innovation = y - H @ s
-    S = H @ P @ H.T + R
-    return innovation, S, float(innovation @ np.linalg.solve(S, innovation))
-
-
-def kf_update(s, P, y, H, R, innovation=None, S=None):
-    """Measurement update ``(s+, P+, innovation, S)``: ``s+ = s + G nu``,
-    ``P+ = P - G S G^T`` (symmetrised), ``G = P H^T S^-1``; ``innovation`` and ``S``
-    may be passed in from :func:`innovation_nis`."""
-    if innovation is None:
-        innovation = y - H @ s
-        S = H @ P @ H.T + R
-    PH = P @ H.T
-    G = np.linalg.solve(S, PH.T).T
-    P_new = P - G @ PH.T
-    return s + G @ innovation, 0.5 * (P_new + P_new.T), innovation, S
-
-
-def kf_update_scalar(s, P, y: float, h, r: float):
-    """Measurement update for one scalar ``y = h . s`` of variance r."""
-    Ph = P @ h
-    S = float(h @ Ph) + r
-    k = Ph / S
-    P_new = P - np.outer(k, Ph)
-    return s + k * (y - float(h @ s)), 0.5 * (P_new + P_new.T)
-
-
-def lateral_basis(n, r_ref):
-    """``E = [e1 e2]`` (3 x 2): orthonormal basis of the plane normal to the unit axis n,
-    e1 along the part of ``r_ref`` normal to n, e2 = n x e1."""
-    n0, n1, n2 = float(n[0]), float(n[1]), float(n[2])
-    r0, r1, r2 = float(r_ref[0]), float(r_ref[1]), float(r_ref[2])
-    k = r0 * n0 + r1 * n1 + r2 * n2
-    a0, a1, a2 = r0 - k * n0, r1 - k * n1, r2 - k * n2
-    m = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-    a0, a1, a2 = a0 / m, a1 / m, a2 / m
-    return np.array(((a0, n1 * a2 - n2 * a1), (a1, n2 * a0 - n0 * a2), (a2, n0 * a1 - n1 * a0)))
-
-
-def force_measurement(f_W, x_c, v_c, E, K, B, tau=0.0):
-    """The lateral-force measurement of the trocar state (item 1 of the module
-    docstring): ``(y, H)`` with ``y = E^T (f + K x_c + B v_c)`` (2) and
-    ``H = E^T [K I, (B - K tau) I, (K tau^2 - B tau) I]`` (2 x 9), so that
-    ``y = H [x_T; v_T; a_T]`` for the wall model. With the controller's force low-pass
-    ``1 / (1 + tau s)`` f is the low-passed force: then x_c, v_c are the low-passed RCM
-    motion (the same filter) and the slow trocar enters to second order,
-    ``LP(x_T) = x_T - tau v_T + tau^2 a_T``, ``LP(v_T) = v_T - tau a_T``."""
-    y = E.T @ (f_W + K * x_c + B * v_c)
-    Et = E.T
-    H = np.hstack((K * Et, (B - K * tau) * Et, (K * tau * tau - B * tau) * Et))
-    return y, H
-
-
-def tracker_axial_measurement(x_m, n, age: float):
-    """The tracker's position along the shaft as a measurement of the trocar state:
-    ``(y, h)`` with ``y = n . x_m`` and ``h = n^T [I, -age I, age^2/2 I]`` (9), so that
-    ``y = h . [x_T; v_T; a_T]`` for a frame taken ``age`` seconds ago (its latency plus
-    the time since the frame): ``x_T(t - age) = x_T - age v_T + age^2/2 a_T`` in the
-    constant-acceleration model."""
-    n = np.asarray(n, float)
-    return float(n @ np.asarray(x_m, float)), np.concatenate((n, -age * n, 0.5 * age * age * n))
-
-
 def tracker_frame(t: float, period: float, steps: int) -> tuple[int, float]:
     """(index, time) of the tracker frame a discrete update at ``t`` reads, for frames
     every ``steps`` control periods held by a ZeroOrderHold (a frame taken at the same
@@ -309,57 +237,6 @@ def tracker_frame(t: float, period: float, steps: int) -> tuple[int, float]:
     frame = steps * period
     j = math.ceil(t / frame - 1e-9) - 1
     return j, j * frame
-
-
-def excitation(t: float, amplitude: float, omega: float, E):
-    """(x_exc, v_exc): the circular excitation ``a (cos(w t) e1 + sin(w t) e2)`` and its
-    rate (3 each, world; E's slow rotation with the shaft neglected in the rate)."""
-    c, s = math.cos(omega * t), math.sin(omega * t)
-    return amplitude * (c * E[:, 0] + s * E[:, 1]), amplitude * omega * (-s * E[:, 0] + c * E[:, 1])
-
-
-def butterworth_highpass_sos(cutoff_hz: float, T: float, order: int = 4):
-    """Second-order sections ``[(b0, b1, b2, a1, a2), ...]`` of a digital Butterworth
-    high-pass (bilinear transform with pre-warping), order even."""
-    wc = 2.0 / T * math.tan(math.pi * cutoff_hz * T)  # pre-warped analog cutoff
-    K = 2.0 / T
-    sections = []
-    for k in range(order // 2):
-        # analog section s^2 / (s^2 + (wc / Q) s + wc^2), Q of the Butterworth poles
-        Qk = 1.0 / (2.0 * math.cos(math.pi * (2 * k + 1) / (2 * order)))
-        a0 = K * K + K * wc / Qk + wc * wc
-        b0 = K * K / a0
-        sections.append((b0, -2.0 * b0, b0, (2.0 * wc * wc - 2.0 * K * K) / a0,
-                         (K * K - K * wc / Qk + wc * wc) / a0))
-    return sections
-
-
-def sos_step(sos, z, u):
-    """One sample through cascaded biquads (transposed direct form II), vectorised over
-    channels: ``z`` (sections x 2 x channels) is updated in place; returns the output."""
-    x = u
-    for i, (b0, b1, b2, a1, a2) in enumerate(sos):
-        y = b0 * x + z[i, 0]
-        z[i, 0] = b1 * x - a1 * y + z[i, 1]
-        z[i, 1] = b2 * x - a2 * y
-        x = y
-    return x
-
-
-def iv_rls_step(sums, c_f: complex, c_x: complex, zeta: complex, lam: float):
-    """Recursive IV least squares with forgetting for ``c_f = -Z c_x`` with instrument
-    ``zeta``: ``sums = [S_fz, S_xz, W2]`` updated (complex, complex, real)."""
-    S_fz, S_xz, W2 = sums
-    zc = zeta.conjugate()
-    return [lam * S_fz + c_f * zc, lam * S_xz + c_x * zc, lam * lam * W2 + 1.0]
-
-
-def dynamic_stiffness(S_fz: complex, S_xz: complex, omega: float):
-    """``(K, B)`` from ``Z = -S_fz / S_xz = K + i w B``; None when S_xz is zero."""
-    if S_xz == 0:
-        return None
-    Z = -S_fz / S_xz
-    return Z.real, Z.imag / omega
 
 
 #: Layout of the observer's ``observer_status`` output.
@@ -373,7 +250,6 @@ OBSERVER_STATUS_NAMES = (
     "rejected",  # 1: this step's force was rejected as an outlier (innovation gate)
     "tracker_fused",  # 1: this step fused a new tracker frame (along the shaft)
 )
-
 
 
 _TRACKER_FUSED = OBSERVER_STATUS_NAMES.index("tracker_fused")
