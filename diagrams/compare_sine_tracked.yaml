@@ -3,7 +3,8 @@
 # fused by the hybrid law's observer along the shaft, the one direction the F/T
 # sensor cannot see (docs/axial_observability.md). The tracker is assumed, of the
 # class of current optical trackers: 0.12 mm per-frame noise (white, per axis),
-# a frame every 4 ms (250 Hz), 10 ms latency.
+# a frame every 4 ms (250 Hz), 10 ms latency. Both are the hybrid law's settings.
 base: compare_sine.yaml
-observer: {tracker_fusion: axial}
-tracker: {latency_s: 0.01, frame_period_s: 0.004, position_noise_m: 0.00012, seed: 1}
+law_settings:
+  observer: {tracker_fusion: axial}
+  tracker: {latency_s: 0.01, frame_period_s: 0.004, position_noise_m: 0.00012, seed: 1}

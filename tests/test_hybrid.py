@@ -145,7 +145,7 @@ def test_hybrid_at_3x_noise_no_worse_than_the_paper_at_1x(paper_1x):
 
 @pytest.mark.parametrize("guess", [250.0, 1000.0])
 def test_stiffness_guessed_wrong_by_two_never_worse_than_the_paper(guess, paper_1x):
-    _, h, _ = _run("hybrid", duration=2.5, extra=[f"observer.K_env_initial={guess}"])
+    _, h, _ = _run("hybrid", duration=2.5, extra=[f"law_settings.observer.K_env_initial={guess}"])
     _, p, _ = paper_1x
     assert h["rcm_error_mm"]["steady_max"] <= p["rcm_error_mm"]["steady_max"]
     assert h["lateral_port_force_N"]["steady_max"] <= p["lateral_port_force_N"]["steady_max"]
@@ -161,8 +161,8 @@ def test_tip_contact_is_case_2_and_does_not_move_the_rcm():
 
 
 def test_oracle_with_a_late_tracker_compensates_its_latency():
-    tracker = ["tracker.latency_s=0.01"]
-    _, late, _ = _run("oracle", duration=1.5, extra=tracker + ["oracle.compensate_latency=false"])
+    tracker = ["law_settings.tracker.latency_s=0.01"]
+    _, late, _ = _run("oracle", duration=1.5, extra=tracker + ["law_settings.compensate_latency=false"])
     _, comp, _ = _run("oracle", duration=1.5, extra=tracker)
     # uncompensated: ~ v_trocar * latency (15.7 mm/s * 10 ms = 0.16 mm) at the peak speed
     assert late["rcm_error_mm"]["steady_max"] > 0.05
@@ -171,10 +171,10 @@ def test_oracle_with_a_late_tracker_compensates_its_latency():
 
 
 def test_tracker_noise_is_seeded():
-    noisy = ["tracker.position_noise_m=0.0001"]
-    a, _, _ = _run("oracle", duration=0.3, extra=noisy + ["tracker.seed=5"])
-    b, _, _ = _run("oracle", duration=0.3, extra=noisy + ["tracker.seed=5"])
-    c, _, _ = _run("oracle", duration=0.3, extra=noisy + ["tracker.seed=6"])
+    noisy = ["law_settings.tracker.position_noise_m=0.0001"]
+    a, _, _ = _run("oracle", duration=0.3, extra=noisy + ["law_settings.tracker.seed=5"])
+    b, _, _ = _run("oracle", duration=0.3, extra=noisy + ["law_settings.tracker.seed=5"])
+    c, _, _ = _run("oracle", duration=0.3, extra=noisy + ["law_settings.tracker.seed=6"])
     np.testing.assert_array_equal(a["x_trocar_measured_W"], b["x_trocar_measured_W"])
     d = a["x_trocar_measured_W"] - a["x_trocar_W"]
     assert 0.5e-4 < np.std(d) < 2e-4

@@ -132,7 +132,7 @@ def test_hybrid_fusing_a_tracker_over_lcm_is_one_clear_error(capsys, tmp_path):
     from rcm_drake import cli
 
     code = cli.main(["run", "diagrams/breathing_iiwa.yaml", "--via-lcm", "--out", str(tmp_path / "run"),
-                     "--set", "controller=hybrid", "--set", "observer.tracker_fusion=axial",
+                     "--set", "controller=hybrid", "--set", "law_settings.observer.tracker_fusion=axial",
                      "--set", "duration_s=0.2", "--set", "control_period_s=0.005"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2

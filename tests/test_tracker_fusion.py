@@ -182,9 +182,9 @@ def test_a_non_finite_frame_is_skipped_and_nothing_becomes_nan():
 
 
 @pytest.mark.parametrize("override, field", [
-    ("observer.tracker_fusion=lateral", "observer.tracker_fusion"),
-    ("tracker.frame_period_s=0.0045", "tracker.frame_period_s"),
-    ("observer.axial_jerk_psd=-1.0", "observer.axial_jerk_psd"),
+    ("law_settings.observer.tracker_fusion=lateral", "law_settings.observer.tracker_fusion"),
+    ("law_settings.tracker.frame_period_s=0.0045", "law_settings.tracker.frame_period_s"),
+    ("law_settings.observer.axial_jerk_psd=-1.0", "law_settings.observer.axial_jerk_psd"),
 ])
 def test_bad_tracker_fusion_settings_name_the_field(override, field):
     with pytest.raises(ScenarioError, match=field.replace(".", r"\.")):

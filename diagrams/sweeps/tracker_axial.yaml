@@ -7,7 +7,7 @@ title: Tracker noise and frame rate against the RCM point's distance to the port
 scenario: ../compare_sine_tracked.yaml
 set: {duration_s: 16}
 grid:
-  tracker.position_noise_m: [0.00005, 0.00012, 0.00025, 0.0005]
-  tracker.frame_period_s: [0.004, 0.017]
+  law_settings.tracker.position_noise_m: [0.00005, 0.00012, 0.00025, 0.0005]
+  law_settings.tracker.frame_period_s: [0.004, 0.017]
 metrics: [comparison.rcm_point_offset_mm.steady_max, comparison.rcm_error_mm.steady_max,
           comparison.lateral_port_force_N.steady_max]

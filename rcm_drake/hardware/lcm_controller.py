@@ -106,14 +106,15 @@ class LcmController:
         builder = DiagramBuilder()
         controller = self.controller = builder.AddSystem(RcmController(s, station))
         law = controller.blocks["rcm_law"]
-        if getattr(law, "reads_tracker", False):
-            # the setting that makes the law read one: its own (tracker_setting), else
-            # the law itself
-            where, allowed = getattr(law, "tracker_setting", (None, None))
-            if where is None:
-                where, allowed = "controller", " | ".join(
-                    name for name in REGISTRY if name != s.controller)
-            value = s.controller if where == "controller" else law.tracker_value
+        if getattr(law, "tracker_config", None) is not None:
+            # the setting that makes the law read one (the law interface's
+            # tracker_setting): a setting of its own, or the law itself
+            where, allowed = getattr(law, "tracker_setting", ("controller", None))
+            if where == "controller":
+                value = s.controller
+                allowed = " | ".join(name for name in REGISTRY if name != s.controller)
+            else:
+                value = law.tracker_value
             raise ScenarioError(
                 f"{where} = {value!r} reads a trocar tracker, which has no LCM channel; "
                 f"allowed over LCM: {allowed}")

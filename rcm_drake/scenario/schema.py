@@ -13,6 +13,13 @@ defaults; the ``base:`` file of a file, recursively (a path relative to the file
 that names it; bases may chain, a cycle is an error); the file; then each ``--set
 key.sub=value``. A mapping merges key by key; a list (``external_forces``,
 ``sensor.dropouts``, a vector) is replaced as a whole.
+
+``law_settings`` belongs to the law ``controller`` names: plain YAML data, merged key
+by key over the layers like any mapping, but started afresh by a layer that names
+another controller (so ``--set controller=adaptive`` on a hybrid file carries no
+hybrid settings) or that sets it to null; the law loads it into its own dataclass
+(:func:`rcm_drake.control.laws.load_law_settings`), checked here when the law
+declares its settings type.
 """
 
 import dataclasses
@@ -27,13 +34,17 @@ from rcm_drake.control.estimator import EstimatorConfig, validate_estimator_conf
 from rcm_drake.control.gains import GainsConfig, validate_gains_config
 from rcm_drake.control.ik import IKConfig, validate_ik_config
 from rcm_drake.control.inputs import ControllerInputsConfig, validate_controller_inputs_config
-from rcm_drake.control.laws import REGISTRY as LAWS
-from rcm_drake.control.laws.hybrid.law import HybridConfig, validate_hybrid_config
-from rcm_drake.control.laws.hybrid.observer import ObserverConfig, validate_observer_config
-from rcm_drake.control.laws.oracle import OracleConfig, validate_oracle_config
+from rcm_drake.control.laws.interface import LAW_SETTINGS
+from rcm_drake.control.laws.registry import (
+    absolute_reference,
+    check_law_settings,
+    resolve_law,
+    settings_schema,
+)
 from rcm_drake.control.selector import SelectorConfig, validate_selector_config
 from rcm_drake.control.supervisor import SupervisorConfig, validate_supervisor_config
-from rcm_drake.core.checks import ScenarioError, bad, in_range, one_of, positive
+from rcm_drake.core.checks import ScenarioError, bad, in_range, positive
+from rcm_drake.core.typed import check_types, config_fields, one_line
 from rcm_drake.lcm.config import LcmConfig, validate_lcm_config
 from rcm_drake.plant.station import StationConfig, validate_station_config
 from rcm_drake.scenario.breathing import resolve_relative_files
@@ -53,7 +64,6 @@ from rcm_drake.sensing.sensor_model import (
     validate_filter_config,
     validate_sensor_config,
 )
-from rcm_drake.sensing.trocar_tracker import TrackerConfig, validate_tracker_config
 
 DIAGRAMS_DIR = Path(__file__).resolve().parents[2] / "diagrams"
 
@@ -61,15 +71,17 @@ DIAGRAMS_DIR = Path(__file__).resolve().parents[2] / "diagrams"
 BASE_KEY = "base"
 
 
-@dataclass(eq=False)  # equality: StationConfig's, over every field (YAML form)
+@dataclass(eq=False)  # equality: over every field, in YAML form (dump_scenario)
 class Scenario(StationConfig):
     """A run: the station (inherited fields), the controller and the run's settings."""
 
     duration_s: float = 20.0
     #: The control blocks' period (s): a whole multiple of plant.time_step.
     control_period_s: float = 0.001
-    #: An entry of rcm_drake.control.laws.REGISTRY.
+    #: The RCM law: an entry of rcm_drake.control.laws.REGISTRY, or MODULE:FACTORY.
     controller: str = "adaptive"
+    #: The law's own settings (plain YAML data: the law loads them, module docstring).
+    law_settings: dict = field(default_factory=dict)
     gains: GainsConfig = field(default_factory=GainsConfig)
     trocar_motion: TrocarMotionConfig = field(default_factory=TrocarMotionConfig)
     tip_trajectory: TipTrajectoryConfig = field(default_factory=TipTrajectoryConfig)
@@ -83,77 +95,22 @@ class Scenario(StationConfig):
     #: Drake's own simulator config, applied with ApplySimulatorConfig.
     simulator: SimulatorConfig = field(default_factory=SimulatorConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
-    observer: ObserverConfig = field(default_factory=ObserverConfig)
-    hybrid: HybridConfig = field(default_factory=HybridConfig)
-    oracle: OracleConfig = field(default_factory=OracleConfig)
-    tracker: TrackerConfig = field(default_factory=TrackerConfig)
     controller_inputs: ControllerInputsConfig = field(default_factory=ControllerInputsConfig)
     payload: PayloadConfig = field(default_factory=PayloadConfig)
     lcm: LcmConfig = field(default_factory=LcmConfig)
 
-
-# --- structure and types, checked before Drake's loader sees the data -------
-
-def config_fields(tp) -> dict | None:
-    """name -> type of a config class (a dataclass, or a Drake C++ config bound
-    with DefAttributesUsingSerialize, e.g. MultibodyPlantConfig); None otherwise."""
-    if dataclasses.is_dataclass(tp):
-        hints = typing.get_type_hints(tp)
-        return {f.name: hints[f.name] for f in dataclasses.fields(tp)}
-    if isinstance(tp, type) and hasattr(tp, "__fields__"):
-        return {f.name: f.type for f in tp.__fields__}
-    return None
+    def __eq__(self, other):
+        return type(other) is type(self) and dump_scenario(self) == dump_scenario(other)
 
 
-def _describe(tp) -> str:
-    fields = config_fields(tp)
-    if fields is not None:
-        return "a mapping with keys " + ", ".join(fields)
-    if typing.get_origin(tp) is list:
-        (inner,) = typing.get_args(tp)
-        return f"a list of {_describe(inner).removeprefix('a ').removeprefix('an ')}"
-    return {float: "a number", int: "an integer", bool: "true or false",
-            str: "a string"}.get(tp, str(tp))
-
-
-_SCALAR_OK = {
-    float: lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
-    int: lambda v: isinstance(v, int) and not isinstance(v, bool),
-    bool: lambda v: isinstance(v, bool),
-    str: lambda v: isinstance(v, str),
-}
-
-
-def _check_types(value, tp, where: str) -> None:
-    """Raise ScenarioError naming ``where`` if ``value`` (plain YAML data) does not
-    fit ``tp``: unknown keys at any depth, wrong types."""
-    fields = config_fields(tp)
-    if fields is not None:
-        if not isinstance(value, dict):
-            raise ScenarioError(f"{where or 'scenario'}: expected {_describe(tp)}; got {value!r}")
-        for key, sub in value.items():
-            path = f"{where}.{key}" if where else str(key)
-            if key not in fields:
-                raise ScenarioError(
-                    f"{path}: unknown key; allowed keys here: {', '.join(fields)}")
-            _check_types(sub, fields[key], path)
-        return
-    if typing.get_origin(tp) is list:
-        (inner,) = typing.get_args(tp)
-        if not isinstance(value, list):
-            raise ScenarioError(f"{where}: expected {_describe(tp)}; got {value!r}")
-        for i, item in enumerate(value):
-            _check_types(item, inner, f"{where}[{i}]")
-        return
-    if not _SCALAR_OK[tp](value):
-        raise ScenarioError(f"{where}: expected {_describe(tp)}; got {value!r}")
+#: The Scenario's typed fields (all but law_settings, which its law types): what
+#: Drake's YAML loader and dumper see.
+_TYPED = dataclasses.make_dataclass(
+    "Scenario", [(f.name, typing.get_type_hints(Scenario)[f.name], f)
+                 for f in dataclasses.fields(Scenario) if f.name != LAW_SETTINGS])
 
 
 # --- loading ---------------------------------------------------------------
-
-def _one_line(error) -> str:
-    return " ".join(str(error).split())
-
 
 def parse_override(text: str) -> tuple[list[str], object]:
     """``key.sub=value`` -> (["key", "sub"], value parsed as YAML)."""
@@ -166,22 +123,24 @@ def parse_override(text: str) -> tuple[list[str], object]:
     try:
         value = yaml_load_data(f"value: {raw}")["value"]
     except Exception as e:  # noqa: BLE001 - report the YAML problem as ours
-        raise ScenarioError(f"--set {key}: cannot parse {raw!r} as YAML ({_one_line(e)}); "
+        raise ScenarioError(f"--set {key}: cannot parse {raw!r} as YAML ({one_line(e)}); "
                             "allowed: a YAML value, e.g. 0.1 or [1, 2, 3]") from None
     return keys, value
 
 
 def _override_layer(keys: list[str], value) -> dict:
     """The nested mapping ``{k0: {k1: ... value}}`` of one ``--set``, its keys checked
-    against the schema."""
+    against the schema (below ``law_settings``: by the law, when loaded)."""
     tp, where = Scenario, ""
     for i, key in enumerate(keys):
+        if where == LAW_SETTINGS:
+            break
         fields = config_fields(tp)
         where = f"{where}.{key}" if where else key
         if key not in fields:
             raise ScenarioError(f"--set {where}: unknown key; allowed keys here: {', '.join(fields)}")
         tp = fields[key]
-        if i < len(keys) - 1 and config_fields(tp) is None:
+        if i < len(keys) - 1 and config_fields(tp) is None and where != LAW_SETTINGS:
             raise ScenarioError(f"--set {where}: {key} has no sub-keys")
     layer = value
     for key in reversed(keys):
@@ -208,7 +167,7 @@ def _read_file(path: Path, named_in: Path | None) -> str:
     try:
         return path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as e:
-        raise ScenarioError(f"scenario file {str(path)!r} cannot be read: {_one_line(e)}; "
+        raise ScenarioError(f"scenario file {str(path)!r} cannot be read: {one_line(e)}; "
                             "allowed: a readable UTF-8 YAML file") from None
 
 
@@ -218,20 +177,48 @@ def _parse_layer(text: str, path: Path | None, is_base: bool) -> tuple[dict, obj
     try:
         raw = yaml_load_data(text) if text.strip() else {}
     except Exception as e:  # noqa: BLE001
-        raise ScenarioError(f"scenario {label!r} is not valid YAML: {_one_line(e)}") from None
+        raise ScenarioError(f"scenario {label!r} is not valid YAML: {one_line(e)}") from None
     if raw is None:
         raw = {}
     if not isinstance(raw, dict):
         raise ScenarioError(f"scenario {label!r}: expected a mapping of keys at the top level")
     base = raw.pop(BASE_KEY, None)
-    resolve_relative_files(raw, path.parent if path is not None else Path.cwd())
+    _resolve_relative(raw, path.parent if path is not None else Path.cwd())
     try:
-        _check_types(raw, Scenario, "")
+        _check_layer(raw)
     except ScenarioError as e:
         if is_base:
             raise ScenarioError(f"{e} (in the base file {label})") from None
         raise
     return raw, base
+
+
+def _resolve_relative(layer: dict, folder: Path) -> None:
+    """Paths in a layer made absolute against the folder of the file that sets them:
+    a recorded trocar motion, a law of one's own (``controller: MODULE:FACTORY``)."""
+    resolve_relative_files(layer, folder)
+    if isinstance(layer.get("controller"), str):
+        layer["controller"] = absolute_reference(layer["controller"], folder)
+
+
+def _check_layer(layer: dict) -> None:
+    """A layer's structure against the schema; ``law_settings`` a mapping or null."""
+    settings = layer.get(LAW_SETTINGS)
+    if settings is not None and not isinstance(settings, dict):
+        raise ScenarioError(f"{LAW_SETTINGS}: expected a mapping (the law's settings) or null; "
+                            f"got {settings!r}")
+    check_types({k: v for k, v in layer.items() if k != LAW_SETTINGS}, Scenario, "")
+
+
+def _merged_data(old: dict, new: dict) -> dict:
+    """Plain YAML data ``new`` merged over ``old``: mappings key by key, the rest replaced."""
+    out = dict(old)
+    for key, value in new.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merged_data(out[key], value)
+        else:
+            out[key] = value
+    return out
 
 
 def _layers(path: Path | None, data: str | None) -> list[tuple[str, dict]]:
@@ -259,12 +246,22 @@ def _layers(path: Path | None, data: str | None) -> list[tuple[str, dict]]:
 
 
 def _merge(defaults: Scenario, layer: dict, label: str) -> Scenario:
-    """Drake's loader: ``layer`` merged over ``defaults`` (a new Scenario)."""
+    """Drake's loader: ``layer`` merged over ``defaults`` (a new Scenario); its
+    ``law_settings`` as the module docstring says."""
+    layer = dict(layer)
+    settings = defaults.law_settings
+    if "controller" in layer and layer["controller"] != defaults.controller:
+        settings = {}  # the settings belong to the law: another law starts afresh
+    if LAW_SETTINGS in layer:
+        value = layer.pop(LAW_SETTINGS)
+        settings = {} if value is None else _merged_data(settings, value)
     try:
-        return yaml_load_typed(schema=Scenario, data=yaml_dump(layer) if layer else "{}",
-                               defaults=defaults)
+        merged = yaml_load_typed(schema=_TYPED, data=yaml_dump(layer) if layer else "{}",
+                                 defaults=defaults)
     except Exception as e:  # noqa: BLE001 - the types were checked; report anything left as ours
-        raise ScenarioError(f"{label}: {_one_line(e)}") from None
+        raise ScenarioError(f"{label}: {one_line(e)}") from None
+    merged.law_settings = settings
+    return merged
 
 
 def load_scenario(path: str | Path | None = None, overrides: list[str] = (),
@@ -278,9 +275,9 @@ def load_scenario(path: str | Path | None = None, overrides: list[str] = (),
     for text in overrides:
         keys, value = parse_override(text)
         layer = _override_layer(keys, value)
-        resolve_relative_files(layer, Path.cwd())
+        _resolve_relative(layer, Path.cwd())
         try:
-            _check_types(layer, Scenario, "")
+            _check_layer(layer)
         except ScenarioError as e:
             raise ScenarioError(f"--set {e}") from None
         scenario = _merge(scenario, layer, f"--set {'.'.join(keys)}")
@@ -289,8 +286,19 @@ def load_scenario(path: str | Path | None = None, overrides: list[str] = (),
 
 
 def dump_scenario(scenario: Scenario) -> str:
-    """The scenario fully resolved (no base), as YAML: loads back to an equal one."""
-    return yaml_dump_typed(scenario)
+    """The scenario fully resolved (no base), as YAML: loads back to an equal one. The
+    law's settings in full (every field, defaults included) when the law declares
+    their type, else as given."""
+    text = yaml_dump_typed(scenario, schema=_TYPED)
+    try:
+        factory = resolve_law(scenario.controller)
+    except ScenarioError:
+        factory = None  # not a law: validate_scenario says so; dump what is there
+    if factory is not None and settings_schema(factory) is not None:
+        return text + yaml_dump_typed(check_law_settings(factory, scenario), child_name=LAW_SETTINGS)
+    if scenario.law_settings:
+        text += yaml_dump({LAW_SETTINGS: scenario.law_settings})
+    return text
 
 
 def list_scenarios() -> list[Path]:
@@ -304,7 +312,7 @@ def validate_scenario(s: Scenario) -> None:
     Each component checks its own config; what links two of them is checked here."""
 
     validate_station_config(s)  # robot, robot_source, plant, instrument, environment, servo, port
-    one_of("controller", s.controller, tuple(LAWS))
+    check_law_settings(resolve_law(s.controller), s)  # the law, and its own settings
     positive("duration_s", s.duration_s)
     in_range("control_period_s", s.control_period_s, 0.0, 0.01, "s", open_lo=True)
     ratio = s.control_period_s / s.plant.time_step
@@ -329,10 +337,6 @@ def validate_scenario(s: Scenario) -> None:
     validate_supervisor_config(s.supervisor)
     validate_simulator_config(s.simulator)
     validate_output_config(s.output)
-    validate_observer_config(s.observer, "observer")
-    validate_hybrid_config(s.hybrid, "hybrid")
-    validate_oracle_config(s.oracle, "oracle")
-    validate_tracker_config(s.tracker, "tracker", s.control_period_s)
     validate_controller_inputs_config(s.controller_inputs)
     validate_payload_config(s.payload)
     validate_lcm_config(s.lcm)

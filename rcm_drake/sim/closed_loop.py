@@ -80,12 +80,9 @@ LOGGED = {
     "robot_acceleration_used": ("acceleration", None),
 }
 
-#: The observer's and the trocar tracker's signals (controller outputs that only some
-#: laws have): logged when present, name -> controller output port.
-OBSERVER_SIGNALS = ("x_trocar_hat_W", "v_trocar_hat_W", "K_env_hat", "B_env_hat",
-                    "observer_status", "x_trocar_measured_W", "v_trocar_measured_W")
-LOGGED.update({name: ("controller", name) for name in OBSERVER_SIGNALS[:5]})
-LOGGED.update({name: ("tracker", name) for name in OBSERVER_SIGNALS[5:]})
+#: A trocar tracker's signals (when the law reads one): logged from the tracker.
+TRACKER_SIGNALS = ("x_trocar_measured_W", "v_trocar_measured_W")
+LOGGED.update({name: ("tracker", name) for name in TRACKER_SIGNALS})
 
 
 def add_sources(builder: DiagramBuilder, station: RcmStation, scenario: Scenario):
@@ -142,23 +139,26 @@ def build_closed_loop(scenario: Scenario, log: bool = True, meshcat=None) -> Clo
     tracker, initializers = None, []
     if sensor is not None:
         initializers.append(lambda context: seed_context(sensor, context, s.sensor.seed))
-    if getattr(blocks["rcm_law"], "reads_tracker", False):
-        # The law reads a trocar tracker (controller: oracle); the other laws leave
-        # the controller's x/v_trocar_measured_W inputs unconnected.
+    tracker_config = getattr(blocks["rcm_law"], "tracker_config", None)
+    if tracker_config is not None:
+        # The law reads a trocar tracker (the law interface's tracker_config); the other
+        # laws leave the controller's x/v_trocar_measured_W inputs unconnected.
         tracker = builder.AddNamedSystem("trocar_tracker", TrocarTracker(
-            station, s.tracker, s.control_period_s))
+            station, tracker_config, s.control_period_s))
         builder.Connect(station.GetOutputPort("trocar_position_W"),
                         tracker.GetInputPort("trocar_position_W"))
         builder.Connect(station.GetOutputPort("plant_state"), tracker.GetInputPort("plant_state"))
-        for name in ("x_trocar_measured_W", "v_trocar_measured_W"):
-            builder.Connect(tracker.GetOutputPort(name), controller.GetInputPort(name))
+        for name in TRACKER_SIGNALS:
+            if controller.HasInputPort(name):
+                builder.Connect(tracker.GetOutputPort(name), controller.GetInputPort(name))
         initializers.append(tracker.seed_context)
 
     systems = dict(controller=controller, station=station, tip_source=tip_src,
                    sensor=sensor, tracker=tracker, **inputs)
     loggers = {}
     if log:
-        for name, (key, port) in LOGGED.items():
+        logged = dict(LOGGED, **{name: ("controller", name) for name in controller.law_outputs})
+        for name, (key, port) in logged.items():
             system = systems.get(key)
             if system is None or (port and not system.HasOutputPort(port)):
                 continue  # an optional block this scenario does not use

@@ -11,10 +11,11 @@ from pydrake.systems.primitives import Demultiplexer
 
 from rcm_drake.control.estimator import ESTIMATE_LAYOUT, RcmForceEstimator, payload_body_indices
 from rcm_drake.control.ik import AugmentedJacobianIK
-from rcm_drake.control.laws import REGISTRY as LAWS
-from rcm_drake.control.laws.interface import LAW_INPUTS
+from rcm_drake.control.laws.interface import LAW_INPUTS, LAW_OUTPUT, logged_outputs
+from rcm_drake.control.laws.registry import resolve_law
 from rcm_drake.control.selector import SELECTION_LAYOUT, GammaCaseSelector
 from rcm_drake.control.supervisor import SUPERVISION_LAYOUT, SafetySupervisor
+from rcm_drake.core.checks import ScenarioError
 from rcm_drake.plant import names
 from rcm_drake.plant.station import RcmStation
 from rcm_drake.scenario import Scenario
@@ -49,7 +50,7 @@ def make_blocks(scenario: Scenario, station: RcmStation) -> dict:
         s.selector, period=period, min_lateral_force_N=s.estimator.min_lateral_force_N)
     if s.filter.cutoff_hz > 0 and math.isfinite(s.filter.cutoff_hz):
         blocks["filter"] = ForceLowPass(s.filter.cutoff_hz, period=period)
-    blocks["rcm_law"] = LAWS[s.controller](s, station)
+    blocks["rcm_law"] = make_law(s, station)
     if s.supervisor.enabled:
         blocks["supervisor"] = SafetySupervisor(s.supervisor, period=period)
     blocks["ik"] = AugmentedJacobianIK(plant, robot, station.q0, s.ik, s.gains,
@@ -59,7 +60,33 @@ def make_blocks(scenario: Scenario, station: RcmStation) -> dict:
     return blocks
 
 
-#: Outputs of the blocks the controller diagram exports: (block, port).
+def make_law(scenario: Scenario, station: RcmStation):
+    """The RCM law ``scenario.controller`` names (a registry entry or ``MODULE:FACTORY``),
+    made by its factory ``(scenario, station) -> System``; one ScenarioError naming
+    ``controller`` when the system is not a law (no ``v_rcm_cmd_W`` output, an input
+    of the law interface's with another size, an output that clashes with the
+    controller's own)."""
+    law = resolve_law(scenario.controller)(scenario, station)
+    name = scenario.controller
+    if not (hasattr(law, "HasOutputPort") and law.HasOutputPort(LAW_OUTPUT)):
+        raise ScenarioError(f"controller = {name!r}: the factory's system has no output "
+                            f"{LAW_OUTPUT!r}; allowed: a System with the law interface "
+                            "(rcm_drake.control.laws: LAW_INPUTS, LAW_OUTPUT)")
+    for i in range(law.num_input_ports()):  # inputs of other names stay unconnected (optional)
+        port = law.get_input_port(i)
+        if port.get_name() in LAW_INPUTS and port.size() != LAW_INPUTS[port.get_name()][0]:
+            raise ScenarioError(
+                f"controller = {name!r}: input {port.get_name()!r} has size {port.size()}; "
+                f"allowed: {LAW_INPUTS[port.get_name()][0]} (the law interface's LAW_INPUTS)")
+    clash = set(logged_outputs(law)) & set(CONTROLLER_OUTPUTS)
+    if clash:
+        raise ScenarioError(f"controller = {name!r}: output(s) {sorted(clash)} clash with the "
+                            "controller's own signals; allowed: other names")
+    return law
+
+
+#: Outputs of the blocks the controller diagram exports: (block, port); the law's own
+#: signals (its ``logged_outputs``) are exported under their own names too.
 CONTROLLER_OUTPUTS = {
     "robot_desired_state": ("ik", "robot_desired_state"),
     "eta": ("ik", "eta"),
@@ -74,12 +101,6 @@ CONTROLLER_OUTPUTS = {
     "estimate_held": ("estimator", "estimate_held"),
     "v_rcm_cmd_W": ("rcm_law", "v_rcm_cmd_W"),
     "supervisor_status": ("supervisor", "status"),
-    # a law's own signals (an observer's estimates, a tracker's measurement), when it has them
-    "x_trocar_hat_W": ("rcm_law", "x_trocar_hat_W"),
-    "v_trocar_hat_W": ("rcm_law", "v_trocar_hat_W"),
-    "K_env_hat": ("rcm_law", "K_env_hat"),
-    "B_env_hat": ("rcm_law", "B_env_hat"),
-    "observer_status": ("rcm_law", "observer_status"),
 }
 
 
@@ -133,6 +154,8 @@ class RcmController(Diagram):
             "lateral_force": out("estimator", "lateral_force"),
         }
         for name in LAW_INPUTS:
+            if not law.HasInputPort(name):
+                continue  # a law may declare only the inputs it reads
             if name in law_sources:
                 c(law_sources[name], law.GetInputPort(name))
             else:  # measured from outside the controller (e.g. a trocar tracker)
@@ -153,6 +176,10 @@ class RcmController(Diagram):
         for name, (key, port) in CONTROLLER_OUTPUTS.items():
             if key in b and b[key].HasOutputPort(port):
                 builder.ExportOutput(out(key, port), name)
+        #: the law's own signals, exported under their names (the law interface)
+        self.law_outputs = logged_outputs(law)
+        for name in self.law_outputs:
+            builder.ExportOutput(law.GetOutputPort(name), name)
         builder.BuildInto(self)
         self.set_name("rcm_controller")
 

@@ -51,12 +51,7 @@ def law_overrides(law: str) -> list:
     if law != "hybrid+tracker":
         return [f"controller={law}"]
     s = load_scenario(DIAGRAMS_DIR / f"{TRACKED}.yaml")
-    t = s.tracker
-    return ["controller=hybrid", f"observer.tracker_fusion={s.observer.tracker_fusion}",
-            f"observer.axial_jerk_psd={float(s.observer.axial_jerk_psd)}",
-            f"tracker={{latency_s: {t.latency_s}, frame_period_s: {t.frame_period_s}, "
-            f"position_noise_m: {t.position_noise_m}, velocity_noise_m_s: "
-            f"{t.velocity_noise_m_s}, seed: {t.seed}}}"]
+    return ["controller=hybrid", f"law_settings={json.dumps(s.law_settings)}"]
 
 
 def run_one(stem: str, controller: str, noise: float, duration: float | None = None,
@@ -122,7 +117,7 @@ def compare_laws(out_dir, quick: bool = False) -> dict:
         for guess in (250.0, 1000.0):
             print(f"  compare: hybrid with K_env guessed {guess:g} N/m ...", flush=True)
             m, _, _ = run_one("compare_sine", "hybrid", 1.0, None,
-                              [f"observer.K_env_initial={guess}"])
+                              [f"law_settings.observer.K_env_initial={guess}"])
             extras.append(dict(kind="K_guess", K_env_initial=guess, law="hybrid", **m))
         for law in LAWS:
             print(f"  compare: tip contact during breathing, {law} ...", flush=True)

@@ -1,20 +1,20 @@
 """RCM laws behind one interface (:mod:`.interface`): ``controller:`` in a scenario
-names an entry of :data:`REGISTRY`. Adding a law = one new module here plus one
-line below; nothing else changes.
+names an entry of :data:`REGISTRY` or a factory of one's own (``MODULE:FACTORY``,
+:mod:`.registry`); ``law_settings:`` configures it.
 
-An entry maps a name to a factory ``(scenario, station) -> System`` whose system
-has the named inputs :data:`~.interface.LAW_INPUTS` and the output ``v_rcm_cmd_W``.
+The public names a law of one's own needs: :data:`LAW_INPUTS` (name -> (size,
+meaning)), :data:`LAW_OUTPUT` (``v_rcm_cmd_W``), :func:`declare_law_inputs`,
+:func:`declare_settings` and :func:`load_law_settings`.
 """
 
-from rcm_drake.control.laws.admittance import make_adaptive_law
-from rcm_drake.control.laws.fixed_rcm import make_fixed_rcm_law
-from rcm_drake.control.laws.hybrid.law import make_hybrid_law
-from rcm_drake.control.laws.interface import LAW_INPUTS, LAW_OUTPUT  # noqa: F401
-from rcm_drake.control.laws.oracle import make_oracle_law
-
-REGISTRY = {
-    "adaptive": make_adaptive_law,  # the paper's projected admittance law
-    "fixed_rcm": make_fixed_rcm_law,  # the classic fixed-RCM baseline
-    "hybrid": make_hybrid_law,  # observer + feed-forward/correction + admittance (issue 10)
-    "oracle": make_oracle_law,  # the trocar measured by a tracker (Sadeghian et al. 2019)
-}
+from rcm_drake.control.laws.interface import (  # noqa: F401 (the public interface)
+    LAW_INPUTS,
+    LAW_OUTPUT,
+    LAW_SETTINGS,
+    ZERO3,
+    declare_law_inputs,
+    declare_settings,
+    load_law_settings,
+    logged_outputs,
+)
+from rcm_drake.control.laws.registry import REGISTRY, resolve_law  # noqa: F401

@@ -10,7 +10,7 @@ import math
 from pydrake.systems.framework import LeafSystem
 
 from rcm_drake.control import equations as rm
-from rcm_drake.control.laws.interface import ZERO3, declare_law_inputs
+from rcm_drake.control.laws.interface import ZERO3, NoSettings, declare_law_inputs, declare_settings
 from rcm_drake.core.per_step import all_finite
 
 __all__ = ["AdmittanceLaw", "make_adaptive_law", "check_gain", "gain_times_perp"]
@@ -74,6 +74,7 @@ class AdmittanceLaw(LeafSystem):
         output.SetFromVector(gain_times_perp(self.K_adm, d_ins_W, f_error_W))
 
 
+@declare_settings(NoSettings)
 def make_adaptive_law(scenario, station) -> AdmittanceLaw:
     """Registry entry ``adaptive``: the paper's law with ``gains.K_adm``."""
     return AdmittanceLaw(scenario.gains.K_adm)

@@ -9,7 +9,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from rcm_drake.control.laws.admittance import check_gain, gain_times_perp
-from rcm_drake.control.laws.interface import ZERO3, declare_law_inputs
+from rcm_drake.control.laws.interface import ZERO3, NoSettings, declare_law_inputs, declare_settings
 from rcm_drake.core.per_step import all_finite
 from rcm_drake.plant.station import port_geometry
 
@@ -52,6 +52,7 @@ class FixedRcmLaw(LeafSystem):
         output.SetFromVector(gain_times_perp(self.K_rcm, d_ins_W, p_RcmFixed_W))
 
 
+@declare_settings(NoSettings)
 def make_fixed_rcm_law(scenario, station) -> FixedRcmLaw:
     """Registry entry ``fixed_rcm``: hold the RCM at the trocar's start position."""
     return FixedRcmLaw(port_geometry(station.config)[0], scenario.gains.K_rcm)

@@ -6,11 +6,32 @@ through :func:`declare_law_inputs`) and one output ``v_rcm_cmd_W`` (3, m/s, worl
 the velocity it asks of the RCM point x_rcm. The controller connects every input by
 name; a law evaluates only the ones it needs. The safety supervisor's caps and the IK
 act on its output. Non-finite inputs must give a finite (e.g. zero) output.
+
+A law is made by a factory ``(scenario, station) -> System`` named by the scenario's
+``controller`` (a registry name, or ``MODULE:FACTORY`` for a law of one's own,
+:mod:`.registry`). What else a law says about itself, it says on its system:
+
+- ``logged_outputs`` (optional): its output ports besides ``v_rcm_cmd_W`` that the
+  controller exports and the closed loop logs under their own names (default: all
+  of them), e.g. an observer's estimates;
+- ``tracker_config`` (optional, a TrackerConfig or None): the law reads a trocar
+  tracker with these settings (inputs ``x_trocar_measured_W``,
+  ``v_trocar_measured_W``); the closed loop then adds one; ``tracker_setting``:
+  ``(field, allowed)`` naming the setting that asks for it, for error messages.
+
+Its settings come from the scenario key ``law_settings`` (a mapping), loaded into the
+law's own dataclass with :func:`load_law_settings`; a factory decorated with
+:func:`declare_settings` has them checked when the scenario is loaded.
 """
 
 from __future__ import annotations
 
-__all__ = ["LAW_INPUTS", "LAW_OUTPUT", "declare_law_inputs", "ZERO3"]
+from dataclasses import dataclass
+
+from rcm_drake.core.typed import load_typed
+
+__all__ = ["LAW_INPUTS", "LAW_OUTPUT", "LAW_SETTINGS", "declare_law_inputs", "declare_settings",
+           "load_law_settings", "logged_outputs", "NoSettings", "ZERO3"]
 
 #: name -> (size, meaning). World frame, SI units.
 LAW_INPUTS = {
@@ -38,3 +59,41 @@ def declare_law_inputs(system) -> dict:
     """Declare the :data:`LAW_INPUTS` on ``system``; returns name -> InputPort."""
     return {name: system.DeclareVectorInputPort(name, size)
             for name, (size, _) in LAW_INPUTS.items()}
+
+
+#: The scenario key of a law's own settings.
+LAW_SETTINGS = "law_settings"
+
+
+@dataclass
+class NoSettings:
+    """The settings of a law that has none of its own (its gains are ``gains:``)."""
+
+
+def declare_settings(schema, validate=None):
+    """Decorator of a law factory: its settings are a ``schema`` dataclass loaded from
+    the scenario's ``law_settings`` (:func:`load_law_settings`), checked when the
+    scenario is loaded, with ``validate(settings, where, scenario)`` if given (one
+    ScenarioError naming ``where.field``)."""
+    def mark(factory):
+        factory.settings_schema = schema
+        factory.validate_settings = validate
+        return factory
+    return mark
+
+
+def load_law_settings(schema, scenario, where: str = LAW_SETTINGS):
+    """The scenario's ``law_settings`` (a mapping; missing keys keep the defaults)
+    as a new ``schema`` object; an unknown key or a wrong type raises one
+    ScenarioError naming ``law_settings.<field>``."""
+    return load_typed(schema, getattr(scenario, LAW_SETTINGS, None) or {}, where)
+
+
+def logged_outputs(law) -> tuple:
+    """The law's output ports the controller exports for logging: its
+    ``logged_outputs`` if it declares them, else every output but ``v_rcm_cmd_W``."""
+    declared = getattr(law, "logged_outputs", None)
+    if declared is not None:
+        return tuple(declared)
+    return tuple(law.get_output_port(i).get_name() for i in range(law.num_output_ports())
+                 if law.get_output_port(i).get_name() != LAW_OUTPUT)

@@ -11,14 +11,19 @@ tracker it is the reference row: what a perfect trocar estimate would give. It i
 the forces (a tip contact cannot move it either).
 """
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from rcm_drake.control.laws.interface import LAW_OUTPUT, declare_law_inputs
+from rcm_drake.control.laws.interface import (
+    LAW_OUTPUT,
+    declare_law_inputs,
+    declare_settings,
+    load_law_settings,
+)
 from rcm_drake.core.checks import bad, nonneg, positive
-from rcm_drake.sensing.trocar_tracker import TrackerConfig
+from rcm_drake.sensing.trocar_tracker import TrackerConfig, validate_tracker_config
 
 __all__ = ["OracleConfig", "validate_oracle_config", "oracle_velocity", "OracleLaw",
            "make_oracle_law"]
@@ -26,18 +31,26 @@ __all__ = ["OracleConfig", "validate_oracle_config", "oracle_velocity", "OracleL
 
 @dataclass
 class OracleConfig:
+    """The oracle law's settings (``law_settings`` of ``controller: oracle``): its gain
+    and lead, and the trocar tracker it reads."""
+
     K_p: float = 50.0  # 1/s, correction toward the measured trocar (3-D)
     #: Extrapolate the measurement by the tracker's latency (tracker.latency_s).
     compensate_latency: bool = True
     #: A further lead (s) for the loop's own latency.
     lead_s: float = 0.0
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
 
 
-def validate_oracle_config(c: OracleConfig, where: str) -> None:
+def validate_oracle_config(c: OracleConfig, where: str, control_period_s: float | None = None) -> None:
+    """Range checks naming ``where.field`` (the tracker's frame period against the
+    control period when that is given)."""
     positive(f"{where}.K_p", c.K_p)
     nonneg(f"{where}.lead_s", c.lead_s)
     if not isinstance(c.compensate_latency, bool):
         bad(f"{where}.compensate_latency", c.compensate_latency, "true | false")
+    if control_period_s is not None:
+        validate_tracker_config(c.tracker, f"{where}.tracker", control_period_s)
 
 
 def oracle_velocity(x_m, v_m, x_rcm, lead: float, K_p: float):
@@ -50,15 +63,17 @@ def oracle_velocity(x_m, v_m, x_rcm, lead: float, K_p: float):
 class OracleLaw(LeafSystem):
     """:func:`oracle_velocity` as a stateless LeafSystem with the law interface; reads
     ``x_trocar_measured_W``, ``v_trocar_measured_W`` (the closed loop connects a
-    tracker because ``reads_tracker`` is True) and ``x_rcm_W``. Output
-    ``v_rcm_cmd_W`` (3, m/s, world)."""
-
-    reads_tracker = True
+    tracker with ``tracker_config``) and ``x_rcm_W``. Output ``v_rcm_cmd_W`` (3, m/s,
+    world)."""
 
     def __init__(self, config: OracleConfig, lead_s: float):
         super().__init__()
-        validate_oracle_config(config, "oracle")
+        validate_oracle_config(config, "law_settings")
         self.config = config
+        #: the tracker the closed loop connects (the law interface); the law itself
+        #: is what asks for it
+        self.tracker_config = config.tracker
+        self.tracker_setting = ("controller", None)
         self.lead_s = float(lead_s)
         ports = declare_law_inputs(self)
         self._x_m, self._v_m = ports["x_trocar_measured_W"], ports["v_trocar_measured_W"]
@@ -73,11 +88,15 @@ class OracleLaw(LeafSystem):
                                              self.config.K_p))
 
 
+def _validate(settings: OracleConfig, where: str, scenario) -> None:
+    validate_oracle_config(settings, where, scenario.control_period_s)
+
+
+@declare_settings(OracleConfig, _validate)
 def make_oracle_law(scenario, station) -> OracleLaw:
-    """Registry entry ``oracle``: scenario.oracle, leading by scenario.tracker.latency_s."""
-    config = getattr(scenario, "oracle", None) or OracleConfig()
-    tracker = getattr(scenario, "tracker", None) or TrackerConfig()
-    lead = config.lead_s + (tracker.latency_s if config.compensate_latency else 0.0)
+    """Registry entry ``oracle``: ``law_settings``, leading by its tracker's latency."""
+    config = load_law_settings(OracleConfig, scenario)
+    lead = config.lead_s + (config.tracker.latency_s if config.compensate_latency else 0.0)
     if not math.isfinite(lead):
         lead = 0.0
     return OracleLaw(config, lead)

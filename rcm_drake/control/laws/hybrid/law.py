@@ -34,16 +34,28 @@ whatever K_hat (docs/hybrid.md).
 """
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
 from rcm_drake.control.laws.admittance import check_gain
-from rcm_drake.control.laws.hybrid.observer import OBSERVER_STATUS_NAMES, ObserverConfig, TrocarObserver
-from rcm_drake.control.laws.interface import LAW_INPUTS, LAW_OUTPUT, declare_law_inputs
+from rcm_drake.control.laws.hybrid.observer import (
+    OBSERVER_STATUS_NAMES,
+    ObserverConfig,
+    TrocarObserver,
+    validate_observer_config,
+)
+from rcm_drake.control.laws.interface import (
+    LAW_INPUTS,
+    LAW_OUTPUT,
+    declare_law_inputs,
+    declare_settings,
+    load_law_settings,
+)
 from rcm_drake.core.checks import bad, nonneg, positive
 from rcm_drake.plant.station import port_geometry
+from rcm_drake.sensing.trocar_tracker import TrackerConfig, validate_tracker_config
 
 __all__ = ["HybridConfig", "validate_hybrid_config", "hybrid_velocity", "HybridLaw",
            "HybridRcmLaw", "make_hybrid_law", "OBSERVER_EXPORTS"]
@@ -51,22 +63,31 @@ __all__ = ["HybridConfig", "validate_hybrid_config", "hybrid_velocity", "HybridL
 
 @dataclass
 class HybridConfig:
-    """Gains of the hybrid law (the admittance gain is the paper's ``gains.K_adm``)."""
+    """The hybrid law's settings (``law_settings`` of ``controller: hybrid``): its gains
+    (the admittance gain is the paper's ``gains.K_adm``), its observer and the trocar
+    tracker the observer fuses when ``observer.tracker_fusion`` asks for one."""
 
     K_p: float = 50.0  # 1/s, lateral correction toward the trocar estimate
     K_axial: float = 5.0  # 1/s, axial correction (the RCM point along the shaft)
     lead_s: float = 0.0  # s, the estimate is extrapolated this far (0: measured best, see docs)
     confidence_std_m: float = 2.0e-4  # m, s of the weights w, w_ax
     axial: bool = True  # the axial term on/off
+    observer: ObserverConfig = field(default_factory=ObserverConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
 
 
-def validate_hybrid_config(c: HybridConfig, where: str) -> None:
+def validate_hybrid_config(c: HybridConfig, where: str, control_period_s: float | None = None) -> None:
+    """Range checks naming ``where.field`` (the tracker's frame period against the
+    control period when that is given)."""
     positive(f"{where}.K_p", c.K_p)
     nonneg(f"{where}.K_axial", c.K_axial)
     nonneg(f"{where}.lead_s", c.lead_s)
     positive(f"{where}.confidence_std_m", c.confidence_std_m)
     if not isinstance(c.axial, bool):
         bad(f"{where}.axial", c.axial, "true | false")
+    validate_observer_config(c.observer, f"{where}.observer")
+    if control_period_s is not None:
+        validate_tracker_config(c.tracker, f"{where}.tracker", control_period_s)
 
 
 def hybrid_velocity(f, d, x_rcm, x_hat, v_hat, x_exc, v_exc, var_lat, var_ax, K_adm,
@@ -92,7 +113,10 @@ def hybrid_velocity(f, d, x_rcm, x_hat, v_hat, x_exc, v_exc, var_lat, var_ax, K_
     return v if np.all(np.isfinite(v)) else np.zeros(3)
 
 
-#: Observer outputs the hybrid law reads (and the Diagram exports for logging).
+#: The observer's outputs the closed loop logs.
+LOGGED_OUTPUTS = ("x_trocar_hat_W", "v_trocar_hat_W", "K_env_hat", "B_env_hat", "observer_status")
+
+#: Observer outputs the hybrid law reads (and the Diagram exports).
 OBSERVER_EXPORTS = ("x_trocar_hat_W", "v_trocar_hat_W", "K_env_hat", "B_env_hat",
                     "observer_status", "trocar_position_variance", "x_excitation_W",
                     "v_excitation_W")
@@ -111,7 +135,7 @@ class HybridLaw(LeafSystem):
 
     def __init__(self, K_adm: float, config: HybridConfig):
         super().__init__()
-        validate_hybrid_config(config, "hybrid")
+        validate_hybrid_config(config, "law_settings")
         self.K_adm = check_gain("K_adm", K_adm)
         self.config = config
         self._law = declare_law_inputs(self)
@@ -159,22 +183,28 @@ class HybridRcmLaw(Diagram):
         builder.ExportOutput(law.GetOutputPort(LAW_OUTPUT), LAW_OUTPUT)
         builder.BuildInto(self)
         self.blocks = {"observer": observer, "law": law}
+        #: what the controller exports and the closed loop logs (the law interface)
+        self.logged_outputs = LOGGED_OUTPUTS
         #: the closed loop connects a trocar tracker when the observer fuses one (the
         #: setting that asks for it, and what else it allows, for error messages)
-        self.reads_tracker = observer.reads_tracker
-        self.tracker_setting = ("observer.tracker_fusion", "none")
+        self.tracker_config = observer.tracker if observer.reads_tracker else None
+        self.tracker_setting = ("law_settings.observer.tracker_fusion", "none")
         self.tracker_value = observer.config.tracker_fusion
 
 
+def _validate(settings: HybridConfig, where: str, scenario) -> None:
+    validate_hybrid_config(settings, where, scenario.control_period_s)
+
+
+@declare_settings(HybridConfig, _validate)
 def make_hybrid_law(scenario, station) -> HybridRcmLaw:
-    """Registry entry ``hybrid``: observer (scenario.observer, starting at the trocar's
-    registered position; fusing scenario.tracker when observer.tracker_fusion is set)
-    + hybrid law (scenario.hybrid, gains.K_adm)."""
+    """Registry entry ``hybrid``: observer (``law_settings.observer``, starting at the
+    trocar's registered position; fusing ``law_settings.tracker`` when
+    ``observer.tracker_fusion`` asks) + hybrid law (``law_settings``, ``gains.K_adm``)."""
     p_WT, n_W, _, _ = port_geometry(station.config)
-    observer_config = getattr(scenario, "observer", None) or ObserverConfig()
-    hybrid_config = getattr(scenario, "hybrid", None) or HybridConfig()
+    config = load_law_settings(HybridConfig, scenario)
     cutoff = scenario.filter.cutoff_hz
-    observer = TrocarObserver(observer_config, p_WT, n_W, scenario.control_period_s,
+    observer = TrocarObserver(config.observer, p_WT, n_W, scenario.control_period_s,
                               force_filter_hz=cutoff if math.isfinite(cutoff) else 0.0,
-                              tracker=getattr(scenario, "tracker", None))
-    return HybridRcmLaw(observer, HybridLaw(scenario.gains.K_adm, hybrid_config))
+                              tracker=config.tracker)
+    return HybridRcmLaw(observer, HybridLaw(scenario.gains.K_adm, config))

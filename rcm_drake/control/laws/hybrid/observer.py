@@ -293,13 +293,15 @@ class TrocarObserver(LeafSystem):
     def __init__(self, config: ObserverConfig, x_T0_W, n0_W, period: float,
                  force_filter_hz: float = 0.0, tracker=None):
         super().__init__()
-        validate_observer_config(config, "observer")
+        validate_observer_config(config, "law_settings.observer")
         c = self.config = config
         self.period = T = float(period)
         # the tracker fused along the shaft: its latency, frame steps and variance
         self.reads_tracker = c.tracker_fusion != "none"
+        #: the tracker's settings (its latency, frame period, noise), when fused
+        self.tracker = tracker if tracker is not None else TrackerConfig()
         if self.reads_tracker:
-            tracker = tracker if tracker is not None else TrackerConfig()
+            tracker = self.tracker
             self._trk_latency = float(tracker.latency_s)
             self._trk_steps = frame_steps(tracker, T)
             self._trk_r = max(float(tracker.position_noise_m), c.tracker_noise_floor_m) ** 2
