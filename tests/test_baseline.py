@@ -1,7 +1,10 @@
 """Every scenario in diagrams/ gives the figures recorded from main before the
 package was reshaped (tests/baseline/figures.json, recorded by
 tests/baseline/record_baseline.py on shortened runs): noise-free scenarios to
-1e-9 relative, noisy ones statistically (noise std and steady RCM error within 5 %).
+1e-9 relative, noisy ones statistically (noise std and steady RCM error within 5 %),
+except those recorded with today's seeded noise (``same_realisation``: the compare_*
+files, recorded on c4a3bb7, the commit before the package's layers), which must give the
+same figures to 1e-9 too.
 
 The noise std is taken on fresh readings (not stale, saturated or non-finite) and
 compared as the mean over the six axes of its ratio to the recorded one (each axis
@@ -32,6 +35,7 @@ def _figures(signals, metrics):
 def test_every_scenario_has_a_baseline():
     names = {p.stem for p in DIAGRAMS_DIR.glob("*.yaml")}
     assert set(BASELINE) <= names, "a scenario with a recorded baseline is gone"
+    assert names <= set(BASELINE), f"no recorded baseline for {sorted(names - set(BASELINE))}"
 
 
 @pytest.mark.parametrize("name", sorted(BASELINE))
@@ -40,7 +44,8 @@ def test_same_figures_as_before_the_refactor(name):
     s = load_scenario(DIAGRAMS_DIR / f"{name}.yaml", overrides=[f"duration_s={ref['duration_s']}"])
     r = run_scenario(s, figures=False, replay=False)
     got = _figures(r.signals, r.metrics)
-    if not ref["noisy"]:
+    if not ref["noisy"] or ref.get("same_realisation"):
+        # noise-free, or recorded with the same seeded RandomSource: the same figures
         for key in ("rcm_error_mm", "port_force_N", "tip_error_mm"):
             for stat in ("max", "rms", "steady_max"):
                 assert got[key][stat] == pytest.approx(ref[key][stat], rel=1e-9, abs=1e-12), (key, stat)
