@@ -323,3 +323,22 @@ def test_plant_and_simulator_configs_reach_drake_and_the_blocks_get_their_config
     assert b["estimator"].config == s.estimator and b["selector"].config == s.selector
     default = make_simulator(build_closed_loop(load_scenario(MAIN, ["duration_s=0.1"]), log=False))
     assert default.get_target_realtime_rate() == 0.0  # as fast as possible, as before
+
+
+def test_laws_own_their_settings():
+    """A scenario with the paper's law carries no hybrid settings; the hybrid law's
+    (gains, observer, tracker) are its law_settings, printed in full by resolve."""
+    plain = dump_scenario(load_scenario(MAIN))
+    assert "law_settings" not in plain
+    for key in ("observer", "hybrid", "oracle", "tracker"):
+        assert f"\n{key}:" not in "\n" + plain
+    tracked = load_scenario(DIAGRAMS_DIR / "compare_sine_tracked.yaml")
+    text = dump_scenario(tracked)
+    assert "law_settings:\n" in text and "tracker_fusion: axial" in text
+    assert "frame_period_s: 0.004" in text and "K_env_initial:" in text
+    assert load_scenario(data=text) == tracked
+    with pytest.raises(ScenarioError, match=r"^observer: unknown key; allowed keys here: robot, "):
+        load_scenario(data="observer: {K_env_initial: 400}")
+    # the hybrid law's settings do not follow a change of law
+    assert load_scenario(DIAGRAMS_DIR / "compare_sine_tracked.yaml",
+                         ["controller=adaptive"]).law_settings == {}

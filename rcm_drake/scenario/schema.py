@@ -294,7 +294,10 @@ def dump_scenario(scenario: Scenario) -> str:
         factory = resolve_law(scenario.controller)
     except ScenarioError:
         factory = None  # not a law: validate_scenario says so; dump what is there
-    if factory is not None and settings_schema(factory) is not None:
+    schema = settings_schema(factory) if factory is not None else None
+    if schema is not None:
+        if not dataclasses.fields(schema):
+            return text  # a law without settings of its own
         return text + yaml_dump_typed(check_law_settings(factory, scenario), child_name=LAW_SETTINGS)
     if scenario.law_settings:
         text += yaml_dump({LAW_SETTINGS: scenario.law_settings})
