@@ -73,7 +73,6 @@ def layer_of(module: str) -> int:
 def violations(root: Path = PACKAGE) -> list[str]:
     """Upward imports, cycles and unjustified function-level imports, as messages."""
     modules = package_modules(root)
-    top = root.name
     problems, graph = [], {m: set() for m in modules}
     for mod, path in modules.items():
         parts = mod.split(".")
@@ -127,8 +126,37 @@ def cycles(graph: dict) -> list[list[str]]:
     return out
 
 
+def argparse_outside_cli(root: Path = PACKAGE) -> list[str]:
+    """Modules outside the cli layer that import argparse: the command line's parsers and
+    help texts live in rcm_drake.cli only; the library takes plain arguments."""
+    found = []
+    for mod, path in package_modules(root).items():
+        if mod.split(".")[1:2] == ["cli"]:
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and not node.level:
+                names = [node.module or ""]
+            else:
+                continue
+            if any(n.split(".")[0] == "argparse" for n in names):
+                found.append(f"{mod}:{node.lineno} imports argparse (parsers belong in cli)")
+    return found
+
+
 def test_every_import_goes_to_an_earlier_layer_and_no_cycle():
     assert violations() == []
+
+
+def test_only_the_cli_builds_parsers(tmp_path):
+    assert argparse_outside_cli() == []
+    root = _plant(tmp_path, {
+        "__init__.py": "", "cli/__init__.py": "import argparse\n", "studies/__init__.py": "",
+        "studies/sweep.py": "def add_arguments(p):\n    from argparse import ArgumentParser\n",
+    })
+    assert argparse_outside_cli(root) == [
+        "rcm_drake.studies.sweep:2 imports argparse (parsers belong in cli)"]
 
 
 def _plant(tmp_path: Path, files: dict) -> Path:

@@ -15,7 +15,7 @@ from rcm_drake.sensing.payload_identification import (
     static_readings,
 )
 
-__all__ = ["identify", "identify_for_scenario", "true_payload", "report_text"]
+__all__ = ["identify", "identify_for_scenario", "true_payload", "report_text", "report_dict"]
 
 
 def true_payload(station):
@@ -117,3 +117,12 @@ def report_text(result: dict) -> str:
         f"  target (mass 1 %, CoM 2 mm): {'met' if abs(err['mass_rel']) <= 0.01 and err['com_mm'] <= 2.0 else 'MISSED'}",
     ]
     return "\n".join(lines)
+
+
+def report_dict(result: dict) -> dict:
+    """The identification as plain data (identification.json): the estimate (mass in
+    kg, com_S in m in the sensor frame S, bias [torque; force] in S), the truth, the
+    errors, the budget and the poses."""
+    e = result["estimate"]
+    return dict(mass_kg=e.mass_kg, com_S_m=list(e.com_S), bias=list(e.bias), n_poses=e.n_poses,
+                truth=result["truth"], errors=result["errors"], budget=result["budget"], poses=result["poses"])

@@ -20,7 +20,7 @@ keeps the ids of the runs already done.
 
 Every run's scenario is built and validated (:func:`load_scenario`) before any
 run starts; a bad key or value raises :class:`SweepError` (a ScenarioError: the
-CLI prints one line and exits 2).
+CLI prints one line and exits 2; the command itself is rcm_drake.cli.sweep).
 
 Each run is an ordinary run folder ``DIR/runs/<id>/`` (scenario.yaml,
 signals.npz, metrics.json, diagram.dot; figures and replay only if asked). A
@@ -94,7 +94,6 @@ __all__ = [
     "classify",
     "flatten_metrics",
     "run_sweep",
-    "sweep_command",
     "bench_sweep",
     "sweep_bench_lines",
     "MARKER",
@@ -867,47 +866,6 @@ def run_sweep(sweep_path, out_dir, workers: int | None = None, scheduler: str | 
     timings["total_s"] = time.perf_counter() - t_start
     return SweepOutcome(out_dir=out_dir, records=ordered, ran=ran, skipped=skipped,
                         interrupted=interrupted, timings=timings)
-
-
-SWEEP_HELP = """\
-Run a sweep or Monte Carlo study: every combination of the sweep file's grid,
-zip, random samples and seeds, each an ordinary run folder DIR/runs/<id>/
-(id: a hash of the run's parameters). Writes DIR/results.csv (one row per
-run: id, the varied keys, status ok|failed|unstable, error, flattened
-metrics), DIR/summary.md, DIR/<metric>.png figures and (with the report
-module) DIR/index.html. A second call skips complete runs
-and re-runs missing or failed ones. Every run is validated before any starts.
-
-Runs on a local Dask cluster of --workers processes (default: one per core),
-or on an existing Dask scheduler (--scheduler tcp://host:8786; DIR must be
-on a file system the workers share). See docs/sweeps.md.
-"""
-
-
-def add_arguments(parser) -> None:
-    parser.add_argument("sweep_file", help="sweep YAML file (e.g. diagrams/sweeps/*.yaml)")
-    parser.add_argument("--out", required=True, help="output directory (created; resumable)")
-    parser.add_argument("--workers", type=int, default=None,
-                        help="local worker processes (default: one per core)")
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                        help="address of an existing Dask scheduler instead of a local cluster")
-    parser.add_argument("--quiet", action="store_true", help="no progress display")
-
-
-def sweep_command(args) -> int:
-    """``rcm-drake sweep``: 0 when every run is ok or unstable, 1 if any failed,
-    130 when interrupted."""
-    outcome = run_sweep(args.sweep_file, args.out, workers=args.workers,
-                        scheduler=args.scheduler, progress=not args.quiet)
-    counts = {s: sum(r["status"] == s for r in outcome.records) for s in ("ok", "unstable",
-                                                                          "failed")}
-    print(f"rcm-drake: sweep: {len(outcome.records)} runs ({len(outcome.ran)} run now, "
-          f"{len(outcome.skipped)} complete before): ok {counts['ok']}, unstable "
-          f"{counts['unstable']}, failed {counts['failed']}; {outcome.out_dir}/results.csv, "
-          f"summary.md")
-    if outcome.interrupted:
-        return 130
-    return 1 if counts["failed"] else 0
 
 
 # --------------------------------------------------------------------------------------

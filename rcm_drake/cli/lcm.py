@@ -4,15 +4,17 @@ import json
 import sys
 from pathlib import Path
 
+from pydrake.lcm import DrakeLcm
+
 from rcm_drake.hardware.from_log import from_log
 from rcm_drake.hardware.lcm_controller import ControllerStartError, LcmController
 from rcm_drake.hardware.session import lcm_scenario, run_control_loop, run_driver_loop, run_via_lcm
 from rcm_drake.hardware.sim_driver import DriverAborted, SimDriver
 from rcm_drake.lcm.log import LcmLogWriter
 from rcm_drake.scenario import ScenarioError, load_scenario
-from rcm_drake.sim.identification import identify_for_scenario, report_text
+from rcm_drake.sim.identification import identify_for_scenario, report_dict, report_text
 
-__all__ = ["add_commands", "cmd_run_via_lcm"]
+__all__ = ["LCM_URL_HELP", "add_parsers", "run_via_lcm_command"]
 
 LCM_URL_HELP = ("LCM URL, e.g. udpm://239.255.76.67:7667?ttl=0 (a multicast route on this host is "
                 "needed) or memq:// (in-process only)")
@@ -25,7 +27,6 @@ def _scenario(args):
 
 
 def _bus(url):
-    from pydrake.lcm import DrakeLcm
 
     try:
         return DrakeLcm(url)
@@ -33,7 +34,7 @@ def _bus(url):
         raise ScenarioError(f"--lcm {url!r}: {' '.join(str(e).split())}; allowed: {LCM_URL_HELP}") from None
 
 
-def _cmd_sim_driver(args) -> int:
+def sim_driver_command(args) -> int:
 
     s = _scenario(args)
     bus = _bus(args.lcm)
@@ -47,7 +48,7 @@ def _cmd_sim_driver(args) -> int:
     return code
 
 
-def _cmd_control(args) -> int:
+def control_command(args) -> int:
 
     s = _scenario(args)
     bus = _bus(args.lcm)
@@ -69,7 +70,7 @@ def _cmd_control(args) -> int:
     return code
 
 
-def cmd_run_via_lcm(args) -> int:
+def run_via_lcm_command(args) -> int:
     """``rcm-drake run SCENARIO --via-lcm --out DIR``."""
 
     s = _scenario(args)
@@ -88,7 +89,7 @@ def cmd_run_via_lcm(args) -> int:
     return 0
 
 
-def _cmd_from_log(args) -> int:
+def from_log_command(args) -> int:
 
     scenario = load_scenario(args.scenario, overrides=args.set or []) if args.scenario else None
     m = from_log(args.log, args.out, scenario=scenario, figures=not args.no_figures)
@@ -100,7 +101,7 @@ def _cmd_from_log(args) -> int:
     return 0
 
 
-def _cmd_identify(args) -> int:
+def identify_command(args) -> int:
 
     s = load_scenario(args.scenario, overrides=args.set or [])
     result = identify_for_scenario(s)
@@ -113,14 +114,8 @@ def _cmd_identify(args) -> int:
     return 0
 
 
-def report_dict(result) -> dict:
-    e = result["estimate"]
-    return dict(mass_kg=e.mass_kg, com_S_m=list(e.com_S), bias=list(e.bias), n_poses=e.n_poses,
-                truth=result["truth"], errors=result["errors"], budget=result["budget"], poses=result["poses"])
-
-
-def add_commands(sub) -> None:
-    """Register sim-driver, control, from-log and identify on the CLI's subparsers."""
+def add_parsers(sub) -> None:
+    """Register sim-driver, control, from-log and identify on the command's subparsers."""
     def common(p, duration=True):
         p.add_argument("scenario", help="scenario YAML file (e.g. diagrams/breathing_iiwa.yaml)")
         p.add_argument("--set", action="append", metavar="KEY.SUB=VALUE",
@@ -137,22 +132,22 @@ def add_commands(sub) -> None:
     common(p)
     p.add_argument("--realtime-rate", type=float, default=1.0,
                    help="pace statuses at this multiple of real time (0: as fast as possible)")
-    p.set_defaults(fn=_cmd_sim_driver)
+    p.set_defaults(fn=sim_driver_command)
     p = sub.add_parser("control", help="the controller paced by IIWA_STATUS messages",
                        description="Run the scenario's controller behind IiwaStatusReceiver / "
                                    "IiwaCommandSender, one step per status (docs/lcm.md).")
     common(p)
-    p.set_defaults(fn=_cmd_control)
+    p.set_defaults(fn=control_command)
     p = sub.add_parser("from-log", help="an LCM log -> signals.npz, metrics.json, figures")
     p.add_argument("log", help="LCM log file (e.g. DIR/session.lcmlog)")
     p.add_argument("--out", required=True, help="output directory (created)")
     p.add_argument("--scenario", help="the set-up's scenario (default: scenario.yaml next to the log)")
     p.add_argument("--set", action="append", metavar="KEY.SUB=VALUE", help="override a scenario key")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
-    p.set_defaults(fn=_cmd_from_log)
+    p.set_defaults(fn=from_log_command)
     p = sub.add_parser("identify", help="payload mass, centre of mass and F/T bias from static poses",
                        description="Least squares on F/T readings at up to 12 static poses "
                                    "(sensing/payload_identification.py); prints the error budget.")
     common(p, duration=False)
     p.add_argument("--out", help="write identification.json here")
-    p.set_defaults(fn=_cmd_identify)
+    p.set_defaults(fn=identify_command)

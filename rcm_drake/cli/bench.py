@@ -1,0 +1,19 @@
+"""``rcm-drake bench``: the benchmarks (rcm_drake.studies.bench)."""
+from pathlib import Path
+
+from rcm_drake.studies.bench import run_bench
+
+__all__ = ["add_parsers"]
+
+
+def bench_command(args) -> int:
+
+    run_bench(Path(args.out), quick=args.quick)
+    return 0
+
+
+def add_parsers(sub) -> None:
+    bench = sub.add_parser("bench", help="benchmarks: speed and accuracy")
+    bench.add_argument("--out", required=True, help="output directory")
+    bench.add_argument("--quick", action="store_true", help="short smoke-test form")
+    bench.set_defaults(fn=bench_command)
