@@ -17,14 +17,10 @@ import pytest
 from rcm_drake.cli import main
 from rcm_drake.control.laws import REGISTRY
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
-from rcm_drake.studies.sweep import (
-    MARKER,
-    WALL_TIME_FIELDS,
-    expand,
-    load_sweep,
-    override_text,
-    run_sweep,
-)
+from rcm_drake.studies.sweep.execute import run_sweep
+from rcm_drake.studies.sweep.plan import MARKER, expand, override_text
+from rcm_drake.studies.sweep.results import WALL_TIME_FIELDS
+from rcm_drake.studies.sweep.spec import load_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 BREATHING = DIAGRAMS_DIR / "breathing_iiwa.yaml"

@@ -29,7 +29,7 @@ from rcm_drake.sim.closed_loop import build_closed_loop, build_plant_only
 from rcm_drake.sim.controller import RcmController
 from rcm_drake.studies.compare_laws import run_comparison
 from rcm_drake.studies.lcm_bench import lcm_bench
-from rcm_drake.studies.sweep import bench_sweep, sweep_bench_lines
+from rcm_drake.studies.sweep_bench import bench_sweep, sweep_bench_lines
 
 MAIN = DIAGRAMS_DIR / "breathing_iiwa.yaml"
 
