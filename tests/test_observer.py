@@ -4,7 +4,6 @@ following the observer's own excitation), advanced alone in a Simulator."""
 import math
 
 import numpy as np
-import pytest
 from pydrake.systems.analysis import Simulator
 
 from rcm_drake.control.laws.hybrid.kalman import ca_model, force_measurement, kf_update, lateral_basis
