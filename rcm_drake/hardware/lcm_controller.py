@@ -58,7 +58,7 @@ __all__ = ["LcmController", "ControllerStartError", "TELEMETRY_PORTS"]
 
 #: Telemetry fields, in message order: name -> (source key, port) in the controller
 #: diagram. The closed loop's logged signals of the same name come from the same
-#: controller ports (runs/closed_loop.LOGGED); these differ or exist over LCM only.
+#: controller ports (sim/closed_loop.LOGGED); these differ or exist over LCM only.
 _TELEMETRY_OWN = {
     "status_utime": ("status_utime", None),
     "robot_state_measured": ("state_mux", None),

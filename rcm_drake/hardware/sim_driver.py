@@ -98,7 +98,7 @@ class DriverClock(LeafSystem):
 
 
 #: Driver-side logged signals: name -> (system key, output port): the closed loop's
-#: station, sensor and measured-state rows of the same name (runs/closed_loop.LOGGED),
+#: station, sensor and measured-state rows of the same name (sim/closed_loop.LOGGED),
 #: the sensor model's status and the command the driver holds.
 DRIVER_LOGGED = {
     **{name: LOGGED[name] for name in (
