@@ -85,7 +85,7 @@ def test_oracle_block_gives_its_equation():
     v = _eval(law, INPUTS)
     x_m, v_m = INPUTS["x_trocar_measured_W"], INPUTS["v_trocar_measured_W"]
     np.testing.assert_allclose(v, v_m + 40.0 * (x_m + 0.01 * v_m - INPUTS["x_rcm_W"]), rtol=1e-12)
-    assert law.reads_tracker
+    assert law.tracker_config == OracleConfig().tracker  # the closed loop adds a tracker for it
 
 
 def test_the_laws_have_the_interface():
