@@ -18,11 +18,12 @@ from pydrake.multibody.plant import ExternallyAppliedSpatialForce, MultibodyPlan
 
 from rcm_drake.control.estimator import EstimatorConfig, RcmForceEstimator
 from rcm_drake.plant import names
-from rcm_drake.plant.station import ROBOTS, StationConfig, add_surgical_setup, make_control_plant
+from rcm_drake.plant.robots import ROBOTS
+from rcm_drake.plant.station import StationConfig, add_surgical_setup, make_control_plant
 
 CFG = StationConfig()
 L = CFG.instrument.length_m
-Q_NOM = np.array(ROBOTS["iiwa14"].q_nominal)
+Q_NOM = np.array(ROBOTS["iiwa14"].model.q_nominal)
 
 
 @pytest.fixture(scope="module")
@@ -347,7 +348,7 @@ def test_other_robots_recover_force_while_accelerating(robot):
     cplant, _ = make_control_plant(cfg)
     est = RcmForceEstimator(cplant, robot)
     rng = np.random.default_rng(7)
-    q = np.array(ROBOTS[robot].q_nominal) + rng.normal(size=7) * 0.1
+    q = np.array(ROBOTS[robot].model.q_nominal) + rng.normal(size=7) * 0.1
     v = rng.normal(size=7)
     f_rcm, f_ins = np.array([1.0, -2.0, 0.5]), np.array([0.3, 0.2, -0.4])
     eta = 0.3

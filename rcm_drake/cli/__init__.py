@@ -12,6 +12,7 @@ from rcm_drake.cli.lcm_commands import add_commands, cmd_run_via_lcm
 from rcm_drake.outputs.browser import add_screenshot_parser, screenshot_command
 from rcm_drake.outputs.replay import shared_meshcat
 from rcm_drake.outputs.run_folder import run_scenario
+from rcm_drake.plant.robots import robot_label
 from rcm_drake.scenario import ScenarioError, dump_scenario, list_scenarios, load_scenario
 from rcm_drake.studies.bench import run_bench
 from rcm_drake.studies.sweep import SWEEP_HELP, sweep_command
@@ -63,7 +64,7 @@ def _cmd_run(args) -> int:
 
     scenario = load_scenario(args.scenario, overrides=args.set or [])
     out = Path(args.out)
-    print(f"rcm-drake: {args.scenario}: {scenario.robot}, {scenario.controller}, "
+    print(f"rcm-drake: {args.scenario}: {robot_label(scenario.robot)}, {scenario.controller}, "
           f"{scenario.duration_s:g} s simulated", file=sys.stderr)
     # --realtime-rate is simulator.target_realtime_rate (Drake's SimulatorConfig);
     # with --meshcat it defaults to real time.
@@ -122,7 +123,7 @@ def _cmd_list(args) -> int:
             faults = len(s.sensor.dropouts) + len(s.sensor.nonfinite_bursts)
             extras.append(f"sensor x{s.sensor.noise_scale:g} noise"
                           + (f", {faults} sensor fault(s)" if faults else ""))
-        print(f"{path.stem:28s} {s.robot:12s} {s.controller:10s} {s.duration_s:5g} s  "
+        print(f"{path.stem:28s} {robot_label(s.robot):12s} {s.controller:10s} {s.duration_s:5g} s  "
               f"trocar {s.trocar_motion.kind}, tip {s.tip_trajectory.kind}"
               + "".join(f", {e}" for e in extras))
     return 0

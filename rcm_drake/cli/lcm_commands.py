@@ -9,6 +9,7 @@ from rcm_drake.hardware.lcm_controller import ControllerStartError, LcmControlle
 from rcm_drake.hardware.session import lcm_scenario, run_control_loop, run_driver_loop, run_via_lcm
 from rcm_drake.hardware.sim_driver import DriverAborted, SimDriver
 from rcm_drake.lcm.log import LcmLogWriter
+from rcm_drake.plant.robots import robot_label
 from rcm_drake.scenario import ScenarioError, load_scenario
 from rcm_drake.sim.identification import identify_for_scenario, report_text
 
@@ -39,7 +40,7 @@ def _cmd_sim_driver(args) -> int:
     bus = _bus(args.lcm)
     writer = LcmLogWriter(bus, args.lcm_log) if args.lcm_log else None
     driver = SimDriver(s, bus)
-    print(f"rcm-drake sim-driver: {s.robot} on {args.lcm}: status every {driver.period * 1e3:g} ms on "
+    print(f"rcm-drake sim-driver: {robot_label(s.robot)} on {args.lcm}: status every {driver.period * 1e3:g} ms on "
           f"{s.lcm.channels.status}, commands on {s.lcm.channels.command}; Ctrl-C stops", file=sys.stderr)
     code = run_driver_loop(driver, bus, duration_s=args.duration, realtime_rate=args.realtime_rate)
     if writer:
@@ -74,7 +75,7 @@ def cmd_run_via_lcm(args) -> int:
 
     s = _scenario(args)
     out = Path(args.out)
-    print(f"rcm-drake: {args.scenario}: {s.robot}, {s.controller}, {s.duration_s:g} s simulated, "
+    print(f"rcm-drake: {args.scenario}: {robot_label(s.robot)}, {s.controller}, {s.duration_s:g} s simulated, "
           "both sides over one in-process LCM (memq://)", file=sys.stderr)
     try:
         result = run_via_lcm(s, out_dir=out, progress=not args.quiet,

@@ -27,6 +27,7 @@ from rcm_drake.lcm.log import read_log
 from rcm_drake.lcm.messages import ft_vector, signal_values
 from rcm_drake.outputs.figures import write_figures
 from rcm_drake.outputs.run_folder import events
+from rcm_drake.plant.robots import robot_label
 from rcm_drake.plant.station import RcmStation
 from rcm_drake.scenario import ScenarioError, load_scenario, station_config
 from rcm_drake.sim.signals import GROUND_TRUTH_SIGNALS, assemble_signals
@@ -142,5 +143,5 @@ def from_log(log_path, out_dir, scenario=None, figures: bool = True) -> dict:
     np.savez_compressed(out_dir / "signals.npz", **signals)
     write_metrics(out_dir / "metrics.json", metrics)
     if figures:
-        write_figures(signals, out_dir, title=f"{scenario.robot}, from {log_path.name}")
+        write_figures(signals, out_dir, title=f"{robot_label(scenario.robot)}, from {log_path.name}")
     return metrics

@@ -27,6 +27,7 @@ from rcm_drake.outputs.figures import write_figures
 from rcm_drake.outputs.replay import write_replay
 from rcm_drake.outputs.report import write_run_report
 from rcm_drake.outputs.run_folder import RunResult, events
+from rcm_drake.plant.robots import robot_label
 from rcm_drake.scenario import dump_scenario
 from rcm_drake.sim.signals import assemble_signals
 
@@ -144,7 +145,7 @@ def run_via_lcm(scenario, out_dir=None, progress: bool = False, figures: bool = 
             (out_dir / name).write_text(diagram.GetGraphvizString(max_depth=2))
             write_diagram_svg(out_dir / name)
         if figures:
-            write_figures(signals, out_dir, title=f"{s.robot}, {s.controller}, via LCM")
+            write_figures(signals, out_dir, title=f"{robot_label(s.robot)}, {s.controller}, via LCM")
         if s.output.replay if replay is None else replay:
             write_replay(s, signals, out_dir / "replay.html", fps=s.output.replay_fps)
         write_run_report(out_dir, s, metrics)

@@ -60,11 +60,13 @@ from rcm_drake.scenario import station_config
 from rcm_drake.sensing.sensor_model import FtSensorModel
 from rcm_drake.sim.closed_loop import LOGGED, add_sources, seed_context
 
-__all__ = ["DriverAborted", "DriverClock", "SimDriver", "TRUTH_SIZES", "DRIVER_LOGGED"]
+__all__ = ["DriverAborted", "DriverClock", "SimDriver", "truth_sizes", "DRIVER_LOGGED"]
 
-#: The ground-truth message's fields (absent on hardware).
-TRUTH_SIZES = {"utime": 1, "x_trocar_W": 3, "f_port_W": 3, "f_tip_W": 3, "port_point_W": 3,
-               "q": 7, "v": 7, "vdot": 7, "ft_true_S": 6}
+
+def truth_sizes(n: int) -> dict:
+    """The ground-truth message's fields (absent on hardware) for an n-joint robot."""
+    return {"utime": 1, "x_trocar_W": 3, "f_port_W": 3, "f_tip_W": 3, "port_point_W": 3,
+            "q": n, "v": n, "vdot": n, "ft_true_S": 6}
 
 
 class DriverAborted(RuntimeError):
@@ -208,7 +210,7 @@ class SimDriver:
             ch.ft, lcmt_force_torque, pub_lcm, publish_triggers=forced))
         builder.Connect(ft_tx.message_output, pub.get_input_port())
         self.publishers.append(pub)
-        truth = builder.AddNamedSystem("truth_sender", SignalSender(TRUTH_SIZES, t0=self.t0))
+        truth = builder.AddNamedSystem("truth_sender", SignalSender(truth_sizes(n), t0=self.t0))
         for name, source in (("utime", clock.GetOutputPort("utime")),
                              ("x_trocar_W", station.GetOutputPort("trocar_position_W")),
                              ("f_port_W", station.GetOutputPort("port_force_W")),

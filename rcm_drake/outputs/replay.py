@@ -30,6 +30,7 @@ from pydrake.multibody.plant import AddMultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 
 from rcm_drake.analysis import metrics as M
+from rcm_drake.plant.robots import robot_label
 from rcm_drake.plant.station import add_surgical_setup
 from rcm_drake.scenario import Scenario, station_config
 from rcm_drake.sim.rcm_scene import (
@@ -161,7 +162,7 @@ def legend_html(scenario: Scenario, metres_per_newton: float) -> str:
         f'style="--c:{colour}"></span>{html.escape(text)}</div>'
         for colour, kind, text in items)
     mm_per_N = metres_per_newton * 1e3
-    title = (f"{scenario.robot}, {scenario.controller} controller, "
+    title = (f"{robot_label(scenario.robot)}, {scenario.controller} controller, "
              f"trocar {scenario.trocar_motion.kind}, tip {scenario.tip_trajectory.kind}")
     return f"""
 <div id="rcm-legend">
@@ -265,5 +266,5 @@ def _with_overlay(page: str, scenario, signals, rows, frame_times, fps, metres_p
         raise RuntimeError("Meshcat's static page has no </body>: cannot add the legend")
     page = page[:end] + extra + page[end:]
     return page.replace("<title>Drake MeshCat</title>",
-                        f"<title>rcm-drake replay: {html.escape(scenario.robot)}, "
+                        f"<title>rcm-drake replay: {html.escape(robot_label(scenario.robot))}, "
                         f"{html.escape(scenario.controller)}</title>", 1)

@@ -20,6 +20,7 @@ import re
 from pathlib import Path
 
 from rcm_drake.outputs.figures import FIGURES
+from rcm_drake.plant.robots import robot_label
 from rcm_drake.scenario import Scenario
 
 # --------------------------------------------------------------------------------------
@@ -82,7 +83,7 @@ def describe_scenario(s: Scenario) -> list[str]:
         gains.append(f"K_rcm = {_num(s.gains.K_rcm)} 1/s")
     source = {"local": "the project's offline model",
               "drake_models": "Drake's model"}.get(_get(s, "robot_source"), "")
-    out.append(f"Robot {s.robot}" + (f" ({source})" if source else "")
+    out.append(f"Robot {robot_label(s.robot)}" + (f" ({source})" if source else "")
                + f" under {words}" + (f", {', '.join(gains)}" if gains else "") + ". "
                + f"{_num(s.duration_s)} s simulated, control every "
                + f"{_num(1e3 * s.control_period_s)} ms"
@@ -338,7 +339,7 @@ def _files_html(folder: Path) -> str:
 
 
 def run_title(s: Scenario) -> str:
-    return f"{s.robot}, {s.controller} controller"
+    return f"{robot_label(s.robot)}, {s.controller} controller"
 
 
 def write_run_report(out_dir: Path, scenario: Scenario, metrics: dict | None = None) -> Path:

@@ -17,6 +17,7 @@ from rcm_drake.outputs.diagram_picture import write_diagram_svg
 from rcm_drake.outputs.figures import write_figures
 from rcm_drake.outputs.replay import write_replay
 from rcm_drake.outputs.report import write_run_report
+from rcm_drake.plant.robots import robot_label
 from rcm_drake.scenario import Scenario, dump_scenario
 from rcm_drake.sensing.sensor_model import SENSOR_STATUS_NAMES
 from rcm_drake.sim.closed_loop import ClosedLoop, build_closed_loop
@@ -124,4 +125,4 @@ def _title(s: Scenario) -> str:
     m = s.trocar_motion
     motion = (f"trocar {m.kind} {2 * m.amplitude_m * 1e3:g} mm p-p @ {m.frequency_hz:g} Hz"
               if m.kind == "sine" else f"trocar {m.kind}")
-    return f"{s.robot}, {s.controller}, {motion}, tip {s.tip_trajectory.kind}"
+    return f"{robot_label(s.robot)}, {s.controller}, {motion}, tip {s.tip_trajectory.kind}"

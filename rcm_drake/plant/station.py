@@ -3,8 +3,9 @@ compliant trocar, with a position servo, as one Drake Diagram.
 
 Physics (all Drake's MultibodyPlant, discrete, 1 ms by default):
 
-* the robot (``iiwa14``, ``xarm7`` or ``virtual_arm``) is welded to the world at
-  the origin; the tool (``ft_idm`` model: F/T sensor + IDM) is welded to its
+* the robot (a built-in one, a row of ``models/robots.yaml``, or a scenario's
+  own model file: :mod:`rcm_drake.plant.robots`) is welded to the world at the
+  origin by its base link; the tool (``ft_idm`` model: F/T sensor + IDM) is welded to its
   ``flange``; the instrument shaft (model ``instrument``, built here from the
   config because its length is a scenario parameter) is welded to the IDM's
   ``instrument_mount``. The weld ``ft_sensor_joint`` between sensor and IDM is
@@ -56,54 +57,13 @@ from rcm_drake.plant.abdominal_wall import (
     validate_environment_config,
 )
 from rcm_drake.plant.ft_readout import FtSensor
-
-
-@dataclass(frozen=True)
-class RobotSpec:
-    """What the station needs to know about one robot model."""
-
-    url: str
-    base_link: str
-    flange_link: str
-    flange_offset_z: float  # flange frame on flange_link, along its z
-    q_nominal: tuple  # comfortable pose, start of the start-pose solve
-    trocar_position_W: tuple  # default port location for this robot's reach
-    insertion_direction_W: tuple
-
-
-ROBOTS = {
-    "iiwa14": RobotSpec(
-        url="package://rcm_drake_models/iiwa14/iiwa14.sdf",
-        base_link="iiwa_link_0",
-        flange_link="iiwa_link_7",
-        flange_offset_z=0.045,
-        q_nominal=(0.0, 0.6, 0.0, -1.4, 0.0, 1.1, 0.0),
-        trocar_position_W=(0.55, 0.0, 0.30),
-        insertion_direction_W=(0.15, 0.0, -1.0),
-    ),
-    "xarm7": RobotSpec(
-        url="package://rcm_drake_models/xarm7/xarm7.sdf",
-        base_link="xarm_link_base",
-        flange_link="xarm_link_7",
-        flange_offset_z=0.0,
-        q_nominal=(0.0, 0.3, 0.0, 1.2, 0.0, 0.9, 0.0),
-        trocar_position_W=(0.42, 0.0, 0.08),
-        insertion_direction_W=(0.15, 0.0, -1.0),
-    ),
-    "virtual_arm": RobotSpec(
-        url="package://rcm_drake_models/virtual_arm/virtual_arm.sdf",
-        base_link="va_link_0",
-        flange_link="va_link_7",
-        flange_offset_z=0.0,
-        q_nominal=(0.0, 0.6, 0.0, 1.4, 0.0, 1.1, 0.0),
-        trocar_position_W=(0.55, 0.0, 0.30),
-        insertion_direction_W=(0.15, 0.0, -1.0),
-    ),
-}
-
-#: Where Drake's own model collection keeps an iiwa14 (needs the network once).
-DRAKE_MODELS_IIWA14 = (
-    "package://drake_models/iiwa_description/sdf/iiwa14_no_collision.sdf"
+from rcm_drake.plant.robots import (
+    ROBOTS,
+    RobotFile,
+    add_robot,
+    robot_label,
+    robot_model,
+    validate_robot,
 )
 
 
@@ -132,10 +92,17 @@ class ServoConfig:
 @dataclass
 class PortConfig:
     """Trocar centre at t = 0 and insertion direction (ee -> ins), world frame
-    (scenario key ``port``); empty: the robot's default."""
+    (scenario key ``port``); empty: the built-in robot's default (its row of
+    models/robots.yaml). A robot from a file has no default trocar position;
+    its insertion direction defaults to :data:`DEFAULT_INSERTION_DIRECTION_W`."""
 
     trocar_position_W: list[float] = field(default_factory=list)
     insertion_direction_W: list[float] = field(default_factory=list)
+
+
+#: The insertion direction of a robot from a file when ``port`` leaves it empty:
+#: mostly down, tilted 8.5 degrees towards +x (the built-in robots' too).
+DEFAULT_INSERTION_DIRECTION_W = (0.15, 0.0, -1.0)
 
 
 def default_plant_config() -> MultibodyPlantConfig:
@@ -184,9 +151,12 @@ class StationConfig:
     ``robot_source``, ``plant``, ``instrument``, ``environment``, ``servo`` and
     ``port`` are these fields."""
 
-    robot: str = "iiwa14"
-    #: "local" (the project's offline model) or "drake_models" (iiwa14 only;
-    #: Drake downloads it, so it needs the network).
+    #: A built-in robot's name (models/robots.yaml) or a serial arm from a model
+    #: file (:class:`~rcm_drake.plant.robots.RobotFile`).
+    robot: str | RobotFile = "iiwa14"
+    #: "local" (the project's offline model) or "drake_models" (Drake's own
+    #: model of a built-in robot whose row names one, iiwa14; Drake downloads
+    #: it, so it needs the network).
     robot_source: str = "local"
     #: Drake's own plant config (time step, contact); see default_plant_config.
     plant: MultibodyPlantConfig = field(default_factory=default_plant_config)
@@ -208,10 +178,12 @@ def validate_station_config(config: StationConfig, where: str = "") -> None:
     """Raise one ScenarioError naming the field (``where`` + dotted name: the
     scenario's keys for ``where=""``) and what is allowed."""
     w = f"{where}." if where else ""
-    one_of(f"{w}robot", config.robot, tuple(ROBOTS))
+    validate_robot(config.robot, f"{w}robot")
     one_of(f"{w}robot_source", config.robot_source, ROBOT_SOURCES)
-    if config.robot_source == "drake_models" and config.robot != "iiwa14":
-        bad(f"{w}robot_source", config.robot_source, "drake_models only with robot: iiwa14")
+    if config.robot_source == "drake_models" and not (
+            isinstance(config.robot, str) and ROBOTS[config.robot].drake_models_url):
+        bad(f"{w}robot_source", config.robot_source, "drake_models only with robot: "
+            + " | ".join(n for n, row in ROBOTS.items() if row.drake_models_url))
     validate_plant_config(config.plant, f"{w}plant")
     ins = config.instrument
     for name in ("length_m", "radius_m", "mass_kg"):
@@ -223,6 +195,10 @@ def validate_station_config(config: StationConfig, where: str = "") -> None:
     vec3(f"{w}port.trocar_position_W", config.port.trocar_position_W, allow_empty=True)
     vec3(f"{w}port.insertion_direction_W", config.port.insertion_direction_W, nonzero=True,
          allow_empty=True)
+    if not isinstance(config.robot, str) and not config.port.trocar_position_W:
+        bad(f"{w}port.trocar_position_W", config.port.trocar_position_W,
+            "3 finite numbers (m, world): a robot from a file has no default port; a point "
+            "in its reach")
 
 
 @dataclass
@@ -241,10 +217,14 @@ class SetupHandles:
 def port_geometry(config: StationConfig):
     """(p_W_trocar, n_W, p_W_ee, p_W_ins) at t = 0: the shaft passes through
     the trocar centre at eta0 along the insertion direction."""
-    spec = ROBOTS[config.robot]
     port = config.port
-    p_WT = np.array(port.trocar_position_W or spec.trocar_position_W, float)
-    n_W = np.array(port.insertion_direction_W or spec.insertion_direction_W, float)
+    if isinstance(config.robot, str):
+        row = ROBOTS[config.robot]
+        p_WT = np.array(port.trocar_position_W or row.trocar_position_W, float)
+        n_W = np.array(port.insertion_direction_W or row.insertion_direction_W, float)
+    else:  # validate_station_config asks for port.trocar_position_W
+        p_WT = np.array(port.trocar_position_W, float)
+        n_W = np.array(port.insertion_direction_W or DEFAULT_INSERTION_DIRECTION_W, float)
     n_W /= np.linalg.norm(n_W)
     L, eta0 = config.instrument.length_m, config.instrument.eta0
     p_W_ee = p_WT - eta0 * L * n_W
@@ -281,26 +261,19 @@ def _add_instrument(plant: MultibodyPlant, config: InstrumentConfig, mount_frame
 def add_surgical_setup(plant: MultibodyPlant, config: StationConfig) -> SetupHandles:
     """Add robot, tool, instrument and trocar to ``plant`` (not finalized)."""
     validate_station_config(config)
-    spec = ROBOTS[config.robot]
-    parser = _make_parser(plant)
+    model = robot_model(config.robot)
     if config.robot_source == "drake_models":
         try:
-            (robot,) = parser.AddModelsFromUrl(DRAKE_MODELS_IIWA14)
+            chain = add_robot(plant, model, "robot", url=ROBOTS[config.robot].drake_models_url)
         except RuntimeError as e:
             raise RuntimeError(
                 "robot_source: drake_models needs Drake's downloadable model "
                 "collection, which failed to load (no network?); use "
                 f"robot_source: local. Drake said: {e}") from None
     else:
-        (robot,) = parser.AddModelsFromUrl(spec.url)
-    plant.WeldFrames(plant.world_frame(),
-                     plant.GetFrameByName(spec.base_link, robot), RigidTransform())
-    if plant.HasFrameNamed(names.FLANGE, robot):
-        flange = plant.GetFrameByName(names.FLANGE, robot)
-    else:  # Drake's iiwa14 has no flange frame of its own.
-        flange = plant.AddFrame(FixedOffsetFrame(
-            names.FLANGE, plant.GetFrameByName(spec.flange_link, robot),
-            RigidTransform([0, 0, spec.flange_offset_z])))
+        chain = add_robot(plant, model, "robot")
+    robot, flange = chain.instance, chain.flange
+    parser = _make_parser(plant)
     (tool,) = parser.AddModelsFromUrl("package://rcm_drake_models/tool/ft_idm.sdf")
     plant.WeldFrames(flange, plant.GetFrameByName(names.SENSOR_BODY, tool), RigidTransform())
     instrument = _add_instrument(
@@ -322,12 +295,15 @@ def make_control_plant(config: StationConfig):
     return plant, handles
 
 
+#: Further solves of the start pose, each from where the last one stopped.
+MAX_START_POSE_RESTARTS = 2
+
+
 def solve_start_pose(plant: MultibodyPlant, handles: SetupHandles,
                      config: StationConfig) -> np.ndarray:
     """Robot joint angles q0 that put ``ee`` and ``ins`` on the port line
     (so the shaft passes through the trocar centre at eta0), closest to the
     robot's nominal pose, within its joint limits (Drake's InverseKinematics)."""
-    spec = ROBOTS[config.robot]
     ik = InverseKinematics(plant)
     shaft = plant.GetBodyByName(names.SHAFT, handles.instrument).body_frame()
     tol = 1e-7
@@ -337,7 +313,8 @@ def solve_start_pose(plant: MultibodyPlant, handles: SetupHandles,
                                  p_W - tol, p_W + tol)
     q = ik.q()
     q_nom_full = plant.GetPositions(plant.CreateDefaultContext()).copy()
-    plant.SetPositionsInArray(handles.robot, np.array(spec.q_nominal), q_nom_full)
+    plant.SetPositionsInArray(handles.robot, np.array(robot_model(config.robot).q_nominal),
+                             q_nom_full)
     # The trocar stays at its zero position.
     for name in names.TROCAR_JOINTS:
         j = plant.GetJointByName(name, handles.trocar)
@@ -345,6 +322,13 @@ def solve_start_pose(plant: MultibodyPlant, handles: SetupHandles,
     ik.prog().AddQuadraticErrorCost(np.eye(len(q)), q_nom_full, q)
     ik.prog().SetInitialGuess(q, q_nom_full)
     result = Solve(ik.prog())
+    for _ in range(MAX_START_POSE_RESTARTS):
+        if result.is_success():
+            break
+        # SNOPT can stop a hair short of the tight position bounds ("cannot be
+        # improved"); solved again from where it stopped, it gets there.
+        ik.prog().SetInitialGuess(q, result.GetSolution(q))
+        result = Solve(ik.prog())
     q_full = result.GetSolution(q)
     q0 = plant.GetPositionsFromArray(handles.robot, q_full)
     # Check the residual ourselves: a solver "success" is not enough.
@@ -356,7 +340,8 @@ def solve_start_pose(plant: MultibodyPlant, handles: SetupHandles,
                              - handles.p_W_tip0))
     if not result.is_success() or err > 1e-5:
         raise ScenarioError(
-            f"port.trocar_position_W / port.insertion_direction_W: robot {config.robot} "
+            f"port.trocar_position_W / port.insertion_direction_W: robot "
+            f"{robot_label(config.robot)} "
             f"cannot place the shaft through the trocar at "
             f"{np.round(port_geometry(config)[0], 3).tolist()} (residual "
             f"{err * 1e3:.2f} mm); allowed: a port within the robot's reach")

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from rcm_drake.core.checks import ScenarioError, bad, in_range, positive
+from rcm_drake.plant.robots import resolve_relative_robot_file
 
 __all__ = ["breathing_displacement", "heartbeat_displacement", "read_recorded_csv",
            "resolve_relative_files", "validate_trocar_kinds", "MAX_DISPLACEMENT_M"]
@@ -106,9 +107,10 @@ def read_recorded_csv(path, where: str = "trocar_motion.file") -> tuple[np.ndarr
 
 def resolve_relative_files(layer: dict, folder) -> None:
     """In one layer of a scenario (a file's mapping, or an override's), make a relative
-    ``trocar_motion.file`` absolute against ``folder`` (the folder of the file that
-    sets it; the current folder for YAML text and --set), so that the resolved
-    scenario (a run folder's scenario.yaml) runs from anywhere."""
+    ``trocar_motion.file`` and ``robot.file`` absolute against ``folder`` (the folder
+    of the file that sets it; the current folder for YAML text and --set), so that
+    the resolved scenario (a run folder's scenario.yaml) runs from anywhere."""
+    resolve_relative_robot_file(layer, folder)
     motion = layer.get("trocar_motion")
     if isinstance(motion, dict) and isinstance(motion.get("file"), str) and motion["file"]:
         if not Path(motion["file"]).is_absolute():

@@ -16,6 +16,7 @@ key.sub=value``. A mapping merges key by key; a list (``external_forces``,
 """
 
 import dataclasses
+import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,7 @@ from rcm_drake.control.selector import SelectorConfig, validate_selector_config
 from rcm_drake.control.supervisor import SupervisorConfig, validate_supervisor_config
 from rcm_drake.core.checks import ScenarioError, bad, in_range, one_of, positive
 from rcm_drake.lcm.config import LcmConfig, validate_lcm_config
+from rcm_drake.plant.robots import tag_robot_mapping
 from rcm_drake.plant.station import StationConfig, validate_station_config
 from rcm_drake.scenario.breathing import resolve_relative_files
 from rcm_drake.scenario.run_config import OutputConfig, validate_output_config, validate_simulator_config
@@ -105,7 +107,14 @@ def config_fields(tp) -> dict | None:
     return None
 
 
+def _union_members(tp) -> tuple | None:
+    """The member types of a Union (``str | RobotFile``), None for any other type."""
+    return typing.get_args(tp) if typing.get_origin(tp) in (typing.Union, types.UnionType) else None
+
+
 def _describe(tp) -> str:
+    if _union_members(tp):
+        return " or ".join(_describe(m) for m in _union_members(tp))
     fields = config_fields(tp)
     if fields is not None:
         return "a mapping with keys " + ", ".join(fields)
@@ -138,6 +147,14 @@ def _check_types(value, tp, where: str) -> None:
                     f"{path}: unknown key; allowed keys here: {', '.join(fields)}")
             _check_types(sub, fields[key], path)
         return
+    if _union_members(tp):  # a mapping: the dataclass member its tag names (or the first)
+        for member in _union_members(tp):
+            if isinstance(value, dict) and config_fields(member) is not None and (
+                    value.get("_tag", f"!{member.__name__}") == f"!{member.__name__}"):
+                return _check_types({k: v for k, v in value.items() if k != "_tag"}, member, where)
+            if not isinstance(value, dict) and member in _SCALAR_OK and _SCALAR_OK[member](value):
+                return
+        raise ScenarioError(f"{where}: expected {_describe(tp)}; got {value!r}")
     if typing.get_origin(tp) is list:
         (inner,) = typing.get_args(tp)
         if not isinstance(value, list):
@@ -260,6 +277,7 @@ def _layers(path: Path | None, data: str | None) -> list[tuple[str, dict]]:
 
 def _merge(defaults: Scenario, layer: dict, label: str) -> Scenario:
     """Drake's loader: ``layer`` merged over ``defaults`` (a new Scenario)."""
+    tag_robot_mapping(layer)  # Drake takes a Union's non-first member from its tag only
     try:
         return yaml_load_typed(schema=Scenario, data=yaml_dump(layer) if layer else "{}",
                                defaults=defaults)

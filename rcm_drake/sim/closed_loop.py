@@ -16,6 +16,7 @@ from pydrake.systems.primitives import (
 )
 
 from rcm_drake.control.inputs import wire_controller_inputs
+from rcm_drake.plant.robots import robot_label
 from rcm_drake.plant.station import RcmStation, port_geometry
 from rcm_drake.scenario import Scenario, station_config
 from rcm_drake.scenario.trajectories import force_trajectory, tip_trajectory, trocar_trajectory
@@ -169,7 +170,7 @@ def build_closed_loop(scenario: Scenario, log: bool = True, meshcat=None) -> Clo
     if meshcat is not None:
         add_live_view(builder, systems, meshcat, s)
     diagram = builder.Build()
-    diagram.set_name(f"rcm_closed_loop_{s.robot}_{s.controller}")
+    diagram.set_name(f"rcm_closed_loop_{robot_label(s.robot)}_{s.controller}")
     return ClosedLoop(diagram=diagram, station=station, blocks=blocks,
                       loggers=loggers, scenario=s, initializers=initializers)
 
@@ -185,6 +186,6 @@ def build_plant_only(scenario: Scenario) -> ClosedLoop:
         np.concatenate([station.q0, np.zeros(len(station.q0))])))
     builder.Connect(hold.get_output_port(), station.GetInputPort("robot_desired_state"))
     diagram = builder.Build()
-    diagram.set_name(f"rcm_plant_only_{scenario.robot}")
+    diagram.set_name(f"rcm_plant_only_{robot_label(scenario.robot)}")
     return ClosedLoop(diagram=diagram, station=station, blocks={}, loggers={},
                       scenario=scenario)

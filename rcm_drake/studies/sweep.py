@@ -71,7 +71,7 @@ from rcm_drake.analysis.metrics import _clean, contact_mask
 from rcm_drake.control.laws import REGISTRY
 from rcm_drake.core.checks import ScenarioError
 from rcm_drake.outputs.run_folder import run_scenario
-from rcm_drake.plant.station import ROBOTS
+from rcm_drake.plant.robots import ROBOTS
 from rcm_drake.scenario import DIAGRAMS_DIR, dump_scenario, list_scenarios, load_scenario
 from rcm_drake.studies.sweep_figures import short, write_report
 
