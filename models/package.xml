@@ -12,8 +12,9 @@
   <version>0.1.0</version>
   <description>
     Robot, tool and trocar models of rcm-drake: KUKA LBR iiwa 14, UFACTORY
-    xArm7, the paper's virtual 7-DoF arm, an ATI Gamma F/T sensor with an
-    instrument drive, and a 3-DoF prismatic trocar (port) model.
+    xArm7, the paper's virtual 7-DoF arm, Franka Research 3, an ATI Gamma F/T
+    sensor with an instrument drive, and a 3-DoF prismatic trocar (port) model;
+    robots.yaml, the table of the built-in robots.
   </description>
   <maintainer email="maintainers@users.noreply.github.com">rcm-drake maintainers</maintainer>
   <license>BSD-3-Clause</license>

@@ -46,5 +46,5 @@ robots:
       flange_offset_m: 0.107
       # Near Franka's "ready" pose (0, -pi/4, 0, -3 pi/4, 0, pi/2, pi/4).
       q_nominal: [0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785]
-    trocar_position_W: [0.50, 0.0, 0.10]
+    trocar_position_W: [0.55, 0.0, 0.30]
     insertion_direction_W: [0.15, 0.0, -1.0]

@@ -108,6 +108,24 @@ def xarm_modified_dh(q):
     return T
 
 
+#: Franka FR3, modified DH (franka-notes.md, Franka's FCI documentation): per joint
+#: (a_{i-1}, d_i, alpha_{i-1}); the flange 0.107 m along joint 7's axis.
+FR3_DH = [(0.0, 0.333, 0.0), (0.0, 0.0, -np.pi / 2), (0.0, 0.316, np.pi / 2),
+          (0.0825, 0.0, np.pi / 2), (-0.0825, 0.384, -np.pi / 2), (0.0, 0.0, np.pi / 2),
+          (0.088, 0.0, np.pi / 2)]
+FR3_FLANGE_D = 0.107
+
+
+def fr3_modified_dh(q):
+    """Base -> frame i (i = 1..7) and the flange by Craig's chain, written here from
+    the table: Rx(alpha_{i-1}) Tx(a_{i-1}) Rz(q_i) Tz(d_i)."""
+    frames, T = [], np.eye(4)
+    for qi, (a, d, alpha) in zip(q, FR3_DH):
+        T = T @ _rot_x(alpha) @ _trans(a, 0, 0) @ _rot_z(qi) @ _trans(0, 0, d)
+        frames.append(T)
+    return frames, T @ _trans(0, 0, FR3_FLANGE_D)
+
+
 # The relationship between the iiwa14 model and the standard DH chain, found once by
 # trying all 2^7 joint-sign patterns and a constant end rotation R_c over random q:
 # only s = (+1, ..., +1) fits, with R_c = identity. That is, the SDF joint angles ARE the
@@ -150,7 +168,19 @@ XARM_V_MAX = [3.14] * 7
 XARM_EFFORT = [50, 50, 30, 30, 30, 20, 20]
 XARM_MASS = [0.88556, 2.382, 1.869, 1.6383, 1.7269, 1.3203, 1.325, 0.17]
 
+FR3_Q_LO = [-2.9007, -1.8361, -2.9007, -3.0770, -2.8763, 0.4398, -3.0508]
+FR3_Q_HI = [2.9007, 1.8361, 2.9007, -0.1169, 2.8763, 4.6216, 3.0508]
+FR3_V_MAX = [2.62] * 4 + [5.26] * 3  # FR3 datasheet
+FR3_EFFORT = [87] * 4 + [12] * 3
+#: Franka's published FR3 link masses (franka_description, robots/fr3/inertials.yaml).
+FR3_MASS = [2.3966, 2.9274653454, 2.9355370338, 2.2449013699, 2.6155955791, 2.3271207594,
+            1.8170376524, 0.6271432862]
+#: ... and two of its centres of mass (link frame, m), as spot checks.
+FR3_COM = {1: (0.0000004128, -0.0181251324, -0.0386035970),
+           5: (-0.0016039605, 0.0292536262, -0.0972965990)}
+
 IIWA_JOINTS = [f"iiwa_joint_{i}" for i in range(1, 8)]
+FR3_JOINTS = [f"fr3_joint{i}" for i in range(1, 8)]
 XARM_JOINTS = [f"xarm_joint_{i}" for i in range(1, 8)]
 VA_JOINTS = ["shoulder_1", "shoulder_2", "shoulder_3", "elbow", "wrist_1", "wrist_2", "wrist_3"]
 
@@ -179,6 +209,11 @@ def varm():
 
 
 @pytest.fixture(scope="module")
+def fr3():
+    return Loaded("fr3/fr3.sdf", "fr3_link0")
+
+
+@pytest.fixture(scope="module")
 def ft_idm():
     return Loaded("tool/ft_idm.sdf", "ft_sensor")
 
@@ -197,6 +232,7 @@ def trocar():
         ("iiwa14/iiwa14.sdf", "iiwa14", "iiwa_link_0", 7, 7),
         ("xarm7/xarm7.sdf", "xarm7", "xarm_link_base", 7, 7),
         ("virtual_arm/virtual_arm.sdf", "virtual_arm", "va_link_0", 7, 7),
+        ("fr3/fr3.sdf", "fr3", "fr3_link0", 7, 7),
         ("tool/ft_idm.sdf", "ft_idm", "ft_sensor", 0, 0),
         ("trocar/trocar.sdf", "trocar", "port_base", 3, 3),
     ],
@@ -216,6 +252,7 @@ def test_model_loads_by_package_url(relpath, model_name, base, dofs, actuators):
         ("iiwa", IIWA_JOINTS, [f"iiwa_link_{i}" for i in range(8)]),
         ("xarm", XARM_JOINTS, ["xarm_link_base"] + [f"xarm_link_{i}" for i in range(1, 8)]),
         ("varm", VA_JOINTS, [f"va_link_{i}" for i in range(8)]),
+        ("fr3", FR3_JOINTS, [f"fr3_link{i}" for i in range(8)]),
     ],
 )
 def test_robot_names_actuators_and_damping(request, fixture, joints, links):
@@ -283,6 +320,18 @@ def test_virtual_arm_limits_as_chosen(varm):
     np.testing.assert_allclose(effort, [300, 300, 300, 150, 50, 50, 50], rtol=0, atol=TOL)
 
 
+def test_fr3_limits_as_published(fr3):
+    lo, hi, vmax, effort = _limits(fr3, FR3_JOINTS)
+    np.testing.assert_allclose(lo, FR3_Q_LO, rtol=0, atol=TOL)
+    np.testing.assert_allclose(hi, FR3_Q_HI, rtol=0, atol=TOL)
+    np.testing.assert_allclose(vmax, FR3_V_MAX, rtol=0, atol=TOL)
+    np.testing.assert_allclose(effort, FR3_EFFORT, rtol=0, atol=TOL)
+    # As the station sees them: the plant's limit vectors in joint order.
+    plant = fr3.plant
+    np.testing.assert_allclose(plant.GetPositionLowerLimits(), FR3_Q_LO, rtol=0, atol=TOL)
+    np.testing.assert_allclose(plant.GetVelocityUpperLimits(), FR3_V_MAX, rtol=0, atol=TOL)
+
+
 # ---------------------------------------------------------------------------------------
 # Mass properties
 # ---------------------------------------------------------------------------------------
@@ -313,6 +362,18 @@ def test_virtual_arm_masses_as_chosen(varm):
         body = varm.plant.GetBodyByName(f"va_link_{i}", varm.model)
         assert body.default_mass() == pytest.approx(VA_MASS[i], abs=TOL)
     assert varm.plant.CalcTotalMass(varm.context, [varm.model]) == pytest.approx(21.5, abs=TOL)
+
+
+def test_fr3_mass_properties_as_published(fr3):
+    plant = fr3.plant
+    for i in range(8):
+        body = plant.GetBodyByName(f"fr3_link{i}", fr3.model)
+        assert body.default_mass() == pytest.approx(FR3_MASS[i], abs=TOL)
+        assert body.default_spatial_inertia().IsPhysicallyValid()
+    for i, com in FR3_COM.items():
+        np.testing.assert_allclose(plant.GetBodyByName(f"fr3_link{i}").default_com(), com,
+                                   rtol=0, atol=TOL)
+    assert plant.CalcTotalMass(fr3.context, [fr3.model]) == pytest.approx(sum(FR3_MASS), abs=TOL)
 
 
 # ---------------------------------------------------------------------------------------
@@ -376,6 +437,27 @@ def test_xarm7_fk_equals_modified_dh(xarm):
         np.testing.assert_allclose(X, xarm_modified_dh(q), rtol=0, atol=TOL)
         # The flange frame is the link-7 origin (d7 = 97 mm already reaches the flange).
         np.testing.assert_allclose(xarm.X_WF("flange").GetAsMatrix4(), X, rtol=0, atol=TOL)
+
+
+def test_fr3_fk_equals_modified_dh(fr3):
+    """Drake's frames of the FR3 model against the DH product written in this test:
+    every link frame and the flange, position and orientation, at random poses."""
+    rng = np.random.default_rng(19)
+    for q in [np.zeros(7)] + [fr3.random_q(rng) for _ in range(20)]:
+        frames, T_flange = fr3_modified_dh(q)
+        for i, T in enumerate(frames, start=1):
+            np.testing.assert_allclose(fr3.X_WF(f"fr3_link{i}", q).GetAsMatrix4(), T,
+                                       rtol=0, atol=TOL)
+        np.testing.assert_allclose(fr3.X_WF("flange").GetAsMatrix4(), T_flange, rtol=0, atol=TOL)
+
+
+def test_fr3_flange_at_q0(fr3):
+    """At q = 0 (outside joints 4 and 6's ranges, but a pose) the arm stands up with
+    the wrist offsets: flange at (0.088, 0, 0.333 + 0.316 + 0.384 - 0.107)."""
+    X = fr3.X_WF("flange", np.zeros(7))
+    np.testing.assert_allclose(X.translation(), [0.088, 0, 0.926], rtol=0, atol=TOL)
+    np.testing.assert_allclose(X.rotation().matrix(), np.diag([1.0, -1.0, -1.0]),
+                               rtol=0, atol=TOL)
 
 
 def test_virtual_arm_flange_at_q0(varm):

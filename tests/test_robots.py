@@ -99,6 +99,29 @@ def held_out(tmp_path_factory):
     return path
 
 
+def assert_the_main_scenario_behaves(r):
+    """The figures of breathing_iiwa (a few seconds of it) a robot must reach."""
+    s, m = r.scenario, r.metrics
+    assert m["nan_free"]
+    for key, value in r.signals.items():
+        assert np.all(np.isfinite(value)), key
+    # The RCM error of the admittance law is the law's, not the arm's: the first-order
+    # model (drake-notes.md) predicts it from K_adm and the wall; the iiwa's run of the
+    # same scenario comes within 1.1 % of it (0.310 mm against 0.314 mm predicted,
+    # tests/baseline), and tests/test_closed_loop.py holds the iiwa to 15 %. The same
+    # 15 % here: an arm whose IK or servo did not keep up would add to the law's error.
+    predicted_mm = 1e3 * first_order_rcm_error(
+        s.trocar_motion.amplitude_m, s.trocar_motion.frequency_hz, s.gains.K_adm,
+        s.environment.K_env[0], s.environment.B_env[0])
+    assert abs(m["rcm_error_mm"]["steady_max"] - predicted_mm) <= 0.15 * predicted_mm
+    # The bounds tests/test_closed_loop.py sets the iiwa on this scenario.
+    assert m["port_force_N"]["steady_max"] <= 0.3
+    assert m["tip_error_mm"]["rms"] <= 0.5
+    assert 0.2 <= m["eta"]["min"] and m["eta"]["max"] <= 0.3
+    # The trocar really moved (2 cm peak to peak): the small error is the RCM following.
+    assert np.ptp(r.signals["x_trocar_W"][:, 0]) >= 0.015
+
+
 # ---------------------------------------------------------------------------------------
 # The held-out arm runs the main scenario with the paper's law
 # ---------------------------------------------------------------------------------------
@@ -124,24 +147,17 @@ def test_held_out_arm_runs_the_main_scenario_with_the_papers_law(held_out, tmp_p
     assert plant.GetModelInstanceName(station.handles.robot) == "held_out_arm"
     assert plant.num_positions(station.handles.robot) == 7
     assert plant.num_actuated_dofs(station.handles.robot) == 7  # added: the file has none
-    m = r.metrics
-    assert m["nan_free"]
-    for key, value in r.signals.items():
-        assert np.all(np.isfinite(value)), key
-    # The RCM error of the admittance law is the law's, not the arm's: the first-order
-    # model (drake-notes.md) predicts it from K_adm and the wall; the iiwa's run of the
-    # same scenario reaches it to 2 % (0.310 mm against 0.314 mm, tests/baseline), and
-    # tests/test_closed_loop.py holds the iiwa to 15 %. The same 15 % here.
-    predicted_mm = 1e3 * first_order_rcm_error(
-        s.trocar_motion.amplitude_m, s.trocar_motion.frequency_hz, s.gains.K_adm,
-        s.environment.K_env[0], s.environment.B_env[0])
-    assert abs(m["rcm_error_mm"]["steady_max"] - predicted_mm) <= 0.15 * predicted_mm
-    # The bounds tests/test_closed_loop.py sets the iiwa on this scenario.
-    assert m["port_force_N"]["steady_max"] <= 0.3
-    assert m["tip_error_mm"]["rms"] <= 0.5
-    assert 0.2 <= m["eta"]["min"] and m["eta"]["max"] <= 0.3
-    # The trocar really moved (2 cm peak to peak) and the RCM followed it.
-    assert np.ptp(r.signals["x_trocar_W"][:, 0]) >= 0.015
+    assert_the_main_scenario_behaves(r)
+
+
+def test_the_fr3_runs_its_breathing_scenario():
+    s = load_scenario(DIAGRAMS_DIR / "breathing_fr3.yaml", ["duration_s=4.0"])
+    assert s.robot == "fr3" and dump_scenario(s) == dump_scenario(
+        load_scenario(MAIN, ["robot=fr3", "duration_s=4.0"]))  # only the arm differs
+    r = run_scenario(s, figures=False, replay=False)
+    station = r.loop.station
+    assert station.plant.GetModelInstanceName(station.handles.robot) == "fr3"
+    assert_the_main_scenario_behaves(r)
 
 
 # ---------------------------------------------------------------------------------------

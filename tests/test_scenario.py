@@ -21,7 +21,7 @@ from rcm_drake.scenario.trajectories import external_force, tip_path, trocar_dis
 MAIN = DIAGRAMS_DIR / "breathing_iiwa.yaml"
 
 EXPECTED = {"breathing_iiwa", "breathing_iiwa_fixed", "breathing_virtual_arm", "circle_iiwa",
-            "line_xarm7", "convergence_iiwa", "tip_contact_iiwa"}
+            "line_xarm7", "convergence_iiwa", "tip_contact_iiwa", "breathing_fr3"}
 
 
 def test_every_scenario_file_loads_and_round_trips():
@@ -55,7 +55,7 @@ def test_overrides_set_nested_keys_with_yaml_values():
 
 
 @pytest.mark.parametrize("override, field, allowed", [
-    ("robot=ur5", "robot", "iiwa14 | xarm7 | virtual_arm"),
+    ("robot=ur5", "robot", "iiwa14 | xarm7 | virtual_arm | fr3 (built in), or a mapping"),
     ("controller=pid", "controller", "adaptive | fixed_rcm"),
     ("instrument.eta0=1.5", "instrument.eta0", "(0, 1)"),
     ("instrument.eta0=0", "instrument.eta0", "(0, 1)"),

@@ -159,7 +159,7 @@ def test_seal_friction_acts_only_along_the_shaft():
     assert np.linalg.norm(f - (f @ n_W) * n_W) < 0.01
 
 
-@pytest.mark.parametrize("robot", ["xarm7", "virtual_arm"])
+@pytest.mark.parametrize("robot", ["xarm7", "virtual_arm", "fr3"])
 def test_other_robots_hold_the_shaft_in_the_port(robot):
     station = RcmStation(StationConfig(robot=robot))
     context = settle(station, 1.0)

@@ -28,7 +28,7 @@ Simulate one scenario (a YAML file, see diagrams/) and write to --out DIR:
                   x_ins_desired_W, v_ins_W, v_ins_desired_W (N x 3);
                   f_port_W (true force on the shaft at the port), f_tip_W
                   (true scripted tip force); f_rcm_hat_W, f_ins_hat_W
-                  (estimates); gamma_hat, eta, case (N); q, q_cmd (N x 7);
+                  (estimates); gamma_hat, eta, case (N); q, q_cmd (N x n joints);
                   and more (x_rcm_W, port_point_W, ft_wrench_S, ...)
   metrics.json    rcm_error_mm, port_force_N, tip_error_mm,
                   f_rcm_estimate_error_N ({max, rms, steady_max}; steady = the
@@ -49,7 +49,7 @@ same page becomes the replay.
 metrics.json also lists the safety supervisor's and the sensor's events
 ({t, event, reason}: holds, freezes, speed caps, saturation, dropouts, ...).
 
-A scenario file may name a `base:` file (its path relative to the file) and
+A scenario file may name a `base:` file (absolute, or relative to the file) and
 state only what differs; bases may chain. --set overrides any key with a YAML
 value, last, e.g.
   --set duration_s=5 --set gains.K_adm=0.05 --set environment.K_env=[250,250,250]

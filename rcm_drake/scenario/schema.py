@@ -221,7 +221,7 @@ def _read_file(path: Path, named_in: Path | None) -> str:
                 + ", ".join(_shown(p) for p in list_scenarios()))
         raise ScenarioError(
             f"{BASE_KEY}: file {str(path)!r} (named in {_shown(named_in)}) not found; allowed: "
-            f"a scenario file, its path relative to the folder of {_shown(named_in)}")
+            f"a scenario file, its path absolute or relative to the folder of {_shown(named_in)}")
     try:
         return path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as e:
@@ -266,7 +266,7 @@ def _layers(path: Path | None, data: str | None) -> list[tuple[str, dict]]:
             return chain[::-1]
         if not isinstance(base, str) or not base.strip():
             bad(f"{BASE_KEY} (in {chain[-1][0]})", base,
-                "a scenario file path, relative to the folder of the file that names it")
+                "a scenario file path, absolute or relative to the folder of the file that names it")
         folder = path.parent if path is not None else Path.cwd()
         named_in, path, data = (path if path is not None else Path("<text>")), folder / base, None
         if path.resolve() in seen:

@@ -2,7 +2,10 @@
 
 Run once on the commit whose behaviour the refactor must keep:
     .venv/bin/python tests/baseline/record_baseline.py
-It writes tests/baseline/figures.json, read by tests/test_baseline.py.
+It writes tests/baseline/figures.json, read by tests/test_baseline.py. With scenario
+names (``record_baseline.py breathing_fr3``) it records only those, into the existing
+file: a scenario added to diagrams/ later gets its entry from the commit that adds it
+(breathing_fr3: the commit that added the FR3).
 (``noise_std_fresh`` was added later, recorded on ea01044, the last commit with
 the old numpy noise table, whose figures are those of 51ded10.)
 """
@@ -39,14 +42,16 @@ def figures(signals, metrics) -> dict:
     return out
 
 
-def main():
+def main(only=()):
     sys.path.insert(0, str(ROOT))
     from rcm_drake.outputs.run_folder import run_scenario  # noqa: E402
     from rcm_drake.scenario import load_scenario  # noqa: E402
 
-    result = {}
+    result = json.loads((HERE / "figures.json").read_text()) if only else {}
     for path in sorted((ROOT / "diagrams").glob("*.yaml")):
         name = path.stem
+        if only and name not in only:
+            continue
         dur = DURATION.get(name, DEFAULT_DURATION)
         s = load_scenario(path, overrides=[f"duration_s={dur}"])
         r = run_scenario(s, figures=False, replay=False)
@@ -57,4 +62,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])
