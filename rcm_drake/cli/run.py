@@ -8,6 +8,7 @@ from pathlib import Path
 from rcm_drake.cli.lcm import run_via_lcm_command
 from rcm_drake.outputs.replay import shared_meshcat
 from rcm_drake.outputs.run_folder import run_scenario
+from rcm_drake.plant.robots import robot_label
 from rcm_drake.scenario import dump_scenario, list_scenarios, load_scenario
 
 __all__ = ["RUN_HELP", "add_parsers"]
@@ -22,7 +23,7 @@ Simulate one scenario (a YAML file, see diagrams/) and write to --out DIR:
                   x_ins_desired_W, v_ins_W, v_ins_desired_W (N x 3);
                   f_port_W (true force on the shaft at the port), f_tip_W
                   (true scripted tip force); f_rcm_hat_W, f_ins_hat_W
-                  (estimates); gamma_hat, eta, case (N); q, q_cmd (N x 7);
+                  (estimates); gamma_hat, eta, case (N); q, q_cmd (N x n joints);
                   and more (x_rcm_W, port_point_W, ft_wrench_S, ...)
   metrics.json    rcm_error_mm, port_force_N, tip_error_mm,
                   f_rcm_estimate_error_N ({max, rms, steady_max}; steady = the
@@ -43,7 +44,7 @@ same page becomes the replay.
 metrics.json also lists the safety supervisor's and the sensor's events
 ({t, event, reason}: holds, freezes, speed caps, saturation, dropouts, ...).
 
-A scenario file may name a `base:` file (its path relative to the file) and
+A scenario file may name a `base:` file (absolute, or relative to the file) and
 state only what differs; bases may chain. --set overrides any key with a YAML
 value, last, e.g.
   --set duration_s=5 --set gains.K_adm=0.05 --set environment.K_env=[250,250,250]
@@ -58,7 +59,7 @@ def run_command(args) -> int:
 
     scenario = load_scenario(args.scenario, overrides=args.set or [])
     out = Path(args.out)
-    print(f"rcm-drake: {args.scenario}: {scenario.robot}, {scenario.controller}, "
+    print(f"rcm-drake: {args.scenario}: {robot_label(scenario.robot)}, {scenario.controller}, "
           f"{scenario.duration_s:g} s simulated", file=sys.stderr)
     # --realtime-rate is simulator.target_realtime_rate (Drake's SimulatorConfig);
     # with --meshcat it defaults to real time.
@@ -112,7 +113,7 @@ def list_command(args) -> int:
             faults = len(s.sensor.dropouts) + len(s.sensor.nonfinite_bursts)
             extras.append(f"sensor x{s.sensor.noise_scale:g} noise"
                           + (f", {faults} sensor fault(s)" if faults else ""))
-        print(f"{path.stem:28s} {s.robot:12s} {s.controller:10s} {s.duration_s:5g} s  "
+        print(f"{path.stem:28s} {robot_label(s.robot):12s} {s.controller:10s} {s.duration_s:5g} s  "
               f"trocar {s.trocar_motion.kind}, tip {s.tip_trajectory.kind}"
               + "".join(f", {e}" for e in extras))
     return 0

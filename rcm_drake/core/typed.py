@@ -5,13 +5,14 @@ the scenario loader and by every RCM law that loads its own ``law_settings``."""
 from __future__ import annotations
 
 import dataclasses
+import types
 import typing
 
 from pydrake.common.yaml import yaml_dump, yaml_load_typed
 
 from rcm_drake.core.checks import ScenarioError
 
-__all__ = ["config_fields", "describe", "check_types", "one_line", "load_typed"]
+__all__ = ["config_fields", "union_members", "describe", "check_types", "one_line", "load_typed"]
 
 
 def config_fields(tp) -> dict | None:
@@ -25,8 +26,15 @@ def config_fields(tp) -> dict | None:
     return None
 
 
+def union_members(tp) -> tuple | None:
+    """The member types of a Union (``str | RobotFile``), None for any other type."""
+    return typing.get_args(tp) if typing.get_origin(tp) in (typing.Union, types.UnionType) else None
+
+
 def describe(tp) -> str:
     """What a value of type ``tp`` looks like in YAML, for error messages."""
+    if union_members(tp):
+        return " or ".join(describe(m) for m in union_members(tp))
     fields = config_fields(tp)
     if fields is not None:
         return "a mapping with keys " + ", ".join(fields)
@@ -62,6 +70,14 @@ def check_types(value, tp, where: str) -> None:
                     f"{path}: unknown key; allowed keys here: {', '.join(fields) or 'none'}")
             check_types(sub, fields[key], path)
         return
+    if union_members(tp):  # a mapping: the dataclass member its tag names (or the first)
+        for member in union_members(tp):
+            if isinstance(value, dict) and config_fields(member) is not None and (
+                    value.get("_tag", f"!{member.__name__}") == f"!{member.__name__}"):
+                return check_types({k: v for k, v in value.items() if k != "_tag"}, member, where)
+            if not isinstance(value, dict) and member in _SCALAR_OK and _SCALAR_OK[member](value):
+                return
+        raise ScenarioError(f"{where}: expected {describe(tp)}; got {value!r}")
     if typing.get_origin(tp) is list:
         (inner,) = typing.get_args(tp)
         if not isinstance(value, list):

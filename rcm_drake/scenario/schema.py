@@ -46,6 +46,7 @@ from rcm_drake.control.supervisor import SupervisorConfig, validate_supervisor_c
 from rcm_drake.core.checks import ScenarioError, bad, in_range, positive
 from rcm_drake.core.typed import check_types, config_fields, one_line
 from rcm_drake.lcm.config import LcmConfig, validate_lcm_config
+from rcm_drake.plant.robots import tag_robot_mapping
 from rcm_drake.plant.station import StationConfig, validate_station_config
 from rcm_drake.scenario.breathing import resolve_relative_files
 from rcm_drake.scenario.run_config import OutputConfig, validate_output_config, validate_simulator_config
@@ -163,7 +164,7 @@ def _read_file(path: Path, named_in: Path | None) -> str:
                 + ", ".join(_shown(p) for p in list_scenarios()))
         raise ScenarioError(
             f"{BASE_KEY}: file {str(path)!r} (named in {_shown(named_in)}) not found; allowed: "
-            f"a scenario file, its path relative to the folder of {_shown(named_in)}")
+            f"a scenario file, its path absolute or relative to the folder of {_shown(named_in)}")
     try:
         return path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as e:
@@ -236,7 +237,7 @@ def _layers(path: Path | None, data: str | None) -> list[tuple[str, dict]]:
             return chain[::-1]
         if not isinstance(base, str) or not base.strip():
             bad(f"{BASE_KEY} (in {chain[-1][0]})", base,
-                "a scenario file path, relative to the folder of the file that names it")
+                "a scenario file path, absolute or relative to the folder of the file that names it")
         folder = path.parent if path is not None else Path.cwd()
         named_in, path, data = (path if path is not None else Path("<text>")), folder / base, None
         if path.resolve() in seen:
@@ -249,6 +250,7 @@ def _merge(defaults: Scenario, layer: dict, label: str) -> Scenario:
     """Drake's loader: ``layer`` merged over ``defaults`` (a new Scenario); its
     ``law_settings`` as the module docstring says."""
     layer = dict(layer)
+    tag_robot_mapping(layer)  # Drake takes a Union's non-first member from its tag only
     settings = defaults.law_settings
     if "controller" in layer and layer["controller"] != defaults.controller:
         settings = {}  # the settings belong to the law: another law starts afresh

@@ -29,7 +29,7 @@ from pydrake.common.yaml import yaml_dump, yaml_load_data, yaml_load_typed
 
 from rcm_drake.control.laws import REGISTRY
 from rcm_drake.core.checks import ScenarioError
-from rcm_drake.plant.station import ROBOTS
+from rcm_drake.plant.robots import ROBOTS
 from rcm_drake.scenario import DIAGRAMS_DIR, list_scenarios
 
 __all__ = [
