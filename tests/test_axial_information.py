@@ -92,6 +92,10 @@ def test_sensor_moment_changes_by_n_cross_f_per_metre_of_axial_position(station)
     assert np.linalg.norm(b["F"] - a["F"]) < 1e-3 * np.linalg.norm(a["f"])
 
 
+#: The two tests on the hybrid run share it: one xdist worker.
+SHARES_RUN = pytest.mark.xdist_group("axial_information_run")
+
+
 @pytest.fixture(scope="module")
 def run():
     """A short hybrid run under breathing (compare_sine), logged every control period."""
@@ -130,6 +134,7 @@ def monte_carlo_std(result, sigma_S, trials=1000, seed=0):
     return float(np.std(fits))
 
 
+@SHARES_RUN
 def test_bound_matches_a_monte_carlo_fit_and_scales_with_the_noise(run):
     s, result = run
     sig = result.signals
@@ -160,6 +165,7 @@ def test_bound_matches_a_monte_carlo_fit_and_scales_with_the_noise(run):
         assert r0["crlb_std_m"] is None and r0["f_lat_needed_N"] is None
 
 
+@SHARES_RUN
 def test_anisotropic_torque_noise_needs_the_sensor_pose(run):
     s, result = run
     sig = result.signals

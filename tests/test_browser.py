@@ -26,6 +26,9 @@ if browser.find_chromium() is None:
     pytest.skip("chromium not installed (Debian: apt-get install -y chromium); the browser "
                 "tests need it", allow_module_level=True)
 
+#: The run folders and the browser sessions are module fixtures: one xdist worker.
+pytestmark = pytest.mark.xdist_group("browser")
+
 Image = pytest.importorskip("PIL.Image", reason="Pillow (matplotlib's dependency) is missing")
 
 SIZE = (900, 600)

@@ -24,8 +24,11 @@ def assert_finite(result):
 
 # Two breathing periods: the steady window (second half) is one full period.
 BREATHING = ("duration_s=8",)
+#: The two breathing tests share the adaptive run (run's cache): one xdist worker.
+SHARES_BREATHING = pytest.mark.xdist_group("closed_loop_breathing")
 
 
+@SHARES_BREATHING
 def test_breathing_adaptive_keeps_the_rcm_in_the_moving_trocar():
     r = run("breathing_iiwa", *BREATHING)
     m = r.metrics
@@ -42,6 +45,7 @@ def test_breathing_adaptive_keeps_the_rcm_in_the_moving_trocar():
     assert abs(m["rcm_error_amplitude_mm"] - predicted_mm) <= 0.15 * predicted_mm
 
 
+@SHARES_BREATHING
 def test_breathing_fixed_rcm_baseline_drags_the_port():
     r = run("breathing_iiwa_fixed", *BREATHING)
     m = r.metrics

@@ -3,6 +3,7 @@ scenarios of diagrams/fault_*.yaml, each run to the end on the full plant:
 no NaN reaches the plant, the events say what happened, and the robot is
 still or back on task afterwards."""
 import functools
+import json
 
 import numpy as np
 import pytest
@@ -16,6 +17,24 @@ from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 def run(name, *overrides):
     scenario = load_scenario(DIAGRAMS_DIR / f"{name}.yaml", list(overrides))
     return run_scenario(scenario)
+
+
+#: The fault scenarios whose run folder test_events_are_in_metrics_json reads: one
+#: full run of each writes its folder (figures, report; no replay) and also serves the
+#: test of that fault (the tests sharing it run in one xdist worker: loadgroup).
+FOLDER_RUNS = ("fault_sensor_dropout", "fault_nonfinite_burst")
+
+
+@pytest.fixture(scope="module")
+def folder_run(tmp_path_factory):
+    runs = {}
+
+    def get(name):
+        if name not in runs:
+            scenario = load_scenario(DIAGRAMS_DIR / f"{name}.yaml")
+            runs[name] = run_scenario(scenario, out_dir=tmp_path_factory.mktemp(name), replay=False)
+        return runs[name]
+    return get
 
 
 def names(result):
@@ -66,8 +85,9 @@ def test_tare_removes_a_sensor_bias():
     assert tared.metrics["rcm_error_mm"]["steady_max"] <= 1.0
 
 
-def test_dropout_holds_the_robot_then_resumes():
-    r = run("fault_sensor_dropout")
+@pytest.mark.xdist_group("fault_sensor_dropout")
+def test_dropout_holds_the_robot_then_resumes(folder_run):
+    r = folder_run("fault_sensor_dropout")
     assert_safe(r)
     drop = r.scenario.sensor.dropouts[0]
     assert {"sensor_stale on", "fault_dropout on", "holding on", "holding off"} <= names(r)
@@ -95,8 +115,9 @@ def test_saturation_from_a_bump_is_flagged_and_survived():
     assert rcm < 1.0 and tip < 0.1
 
 
-def test_non_finite_burst_never_reaches_the_plant():
-    r = run("fault_nonfinite_burst")
+@pytest.mark.xdist_group("fault_nonfinite_burst")
+def test_non_finite_burst_never_reaches_the_plant(folder_run):
+    r = folder_run("fault_nonfinite_burst")
     assert_safe(r)  # q_cmd finite although the readings were NaN
     s = r.signals
     burst = r.scenario.sensor.nonfinite_bursts[0]
@@ -153,11 +174,9 @@ def test_start_near_a_singularity_stays_bounded_and_on_task():
     assert r.metrics["tip_error_mm"]["max"] < 0.1
 
 
-@pytest.mark.parametrize("name", ["fault_sensor_dropout", "fault_nonfinite_burst"])
-def test_events_are_in_metrics_json(name, tmp_path):
-    import json
-    scenario = load_scenario(DIAGRAMS_DIR / f"{name}.yaml", ["duration_s=4.5", "output.replay=false"])
-    run_scenario(scenario, out_dir=tmp_path)
-    events = json.loads((tmp_path / "metrics.json").read_text())["events"]
+@pytest.mark.parametrize("name", [pytest.param(name, marks=pytest.mark.xdist_group(name))
+                                  for name in FOLDER_RUNS])
+def test_events_are_in_metrics_json(name, folder_run):
+    events = json.loads((folder_run(name).out_dir / "metrics.json").read_text())["events"]
     assert events and all({"t", "event", "reason"} <= set(e) for e in events)
     assert all(isinstance(e["reason"], str) and len(e["reason"]) > 10 for e in events)

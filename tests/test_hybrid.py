@@ -112,6 +112,10 @@ def _run(controller, noise=1.0, duration=3.0, extra=()):
     return r.signals, M.comparison_metrics(r.signals), r.metrics
 
 
+#: The tests against the paper's law at 1x noise share its run (paper_1x): one xdist worker.
+SHARES_PAPER_1X = pytest.mark.xdist_group("hybrid_paper_1x")
+
+
 @pytest.fixture(scope="module")
 def paper_1x():
     return _run("adaptive")
@@ -122,6 +126,7 @@ def hybrid_1x():
     return _run("hybrid")
 
 
+@SHARES_PAPER_1X
 def test_hybrid_meets_the_lateral_targets_at_1x_gamma_noise(hybrid_1x, paper_1x):
     sig, c, m = hybrid_1x
     assert m["nan_free"]
@@ -136,6 +141,7 @@ def test_hybrid_meets_the_lateral_targets_at_1x_gamma_noise(hybrid_1x, paper_1x)
     assert c["K_env"]["final"] < 0.1
 
 
+@SHARES_PAPER_1X
 def test_hybrid_at_3x_noise_no_worse_than_the_paper_at_1x(paper_1x):
     _, h, _ = _run("hybrid", noise=3.0)
     _, p, _ = paper_1x
@@ -143,6 +149,7 @@ def test_hybrid_at_3x_noise_no_worse_than_the_paper_at_1x(paper_1x):
     assert h["lateral_port_force_N"]["steady_max"] <= p["lateral_port_force_N"]["steady_max"]
 
 
+@SHARES_PAPER_1X
 @pytest.mark.parametrize("guess", [250.0, 1000.0])
 def test_stiffness_guessed_wrong_by_two_never_worse_than_the_paper(guess, paper_1x):
     _, h, _ = _run("hybrid", duration=2.5, extra=[f"observer.K_env_initial={guess}"])

@@ -113,11 +113,11 @@ def test_cli_run_via_lcm_and_from_log_reproduce_the_run(tmp_path):
     assert main(["from-log", str(tmp_path / "nowhere.lcmlog"), "--out", str(tmp_path / "x")]) == 2
 
 
-def test_oracle_over_lcm_is_one_clear_error(capsys):
+def test_oracle_over_lcm_is_one_clear_error(capsys, tmp_path):
     """The oracle reads a trocar tracker, which has no LCM channel: exit 2, one line."""
     from rcm_drake import cli
 
-    code = cli.main(["run", "diagrams/breathing_iiwa.yaml", "--via-lcm", "--out", "/tmp/rcm_oracle_lcm",
+    code = cli.main(["run", "diagrams/breathing_iiwa.yaml", "--via-lcm", "--out", str(tmp_path / "run"),
                      "--set", "controller=oracle", "--set", "duration_s=0.2",
                      "--set", "control_period_s=0.005"])
     err = capsys.readouterr().err.strip().splitlines()

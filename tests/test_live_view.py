@@ -32,6 +32,10 @@ def transform_in(meshcat, path) -> np.ndarray:
     return _doubles(meshcat._GetPackedTransform(path), b"matrix", 16).reshape(4, 4).T
 
 
+#: The tests on the live and plain runs share them: one xdist worker.
+SHARES_RUNS = pytest.mark.xdist_group("live_view_runs")
+
+
 @pytest.fixture(scope="module")
 def runs():
     s = load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml", OVERRIDES)
@@ -43,6 +47,7 @@ def runs():
     return s, meshcat, live, plain
 
 
+@SHARES_RUNS
 def test_live_view_draws_the_scene_from_the_running_diagram(runs):
     s, meshcat, live, _ = runs
     for path in ["scene/iiwa14", "scene/trocar", "scene/instrument"] + RcmScene(meshcat).paths():
@@ -66,12 +71,14 @@ def test_live_view_draws_the_scene_from_the_running_diagram(runs):
     assert frame.x_ee_W == pytest.approx(sig["x_ee_W"][-1], abs=1e-6)
 
 
+@SHARES_RUNS
 def test_live_view_changes_nothing_in_the_simulation(runs):
     _, _, live, plain = runs
     for key in ("q", "f_port_W", "f_rcm_hat_W", "x_trocar_W", "eta"):
         np.testing.assert_array_equal(live["signals"][key], plain.signals[key], err_msg=key)
 
 
+@SHARES_RUNS
 def test_camera_of_the_live_view_is_the_replays(runs):
     s, meshcat, _, _ = runs
     camera, _ = scenario_camera_pose(s)

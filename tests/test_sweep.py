@@ -46,6 +46,10 @@ def without_wall_time(table) -> list[dict]:
     return [{k: v for k, v in row.items() if k not in WALL_TIME_FIELDS} for row in table]
 
 
+#: The tests on the cluster and the one-worker sweep below share them: one xdist worker.
+SHARES_CLUSTER = pytest.mark.xdist_group("sweep_cluster")
+
+
 @pytest.fixture(scope="module")
 def cluster():
     """A real Dask cluster of 2 worker processes on loopback, as a lab's would be."""
@@ -174,6 +178,7 @@ def one_worker(tmp_path_factory):
     return d / "out"
 
 
+@SHARES_CLUSTER
 def test_one_and_two_workers_give_identical_results(one_worker, tmp_path):
     path = write(tmp_path, NOISY_SWEEP)
     assert main(["sweep", str(path), "--out", str(tmp_path / "out"), "--workers", "2",
@@ -190,6 +195,7 @@ def test_one_and_two_workers_give_identical_results(one_worker, tmp_path):
     assert len(workers) == 2  # both workers ran some
 
 
+@SHARES_CLUSTER
 def test_sweep_through_a_scheduler_as_on_a_cluster(cluster, one_worker, tmp_path):
     path = write(tmp_path, NOISY_SWEEP)
     assert main(["sweep", str(path), "--out", str(tmp_path / "out"), "--scheduler", cluster,
@@ -214,6 +220,7 @@ zip:
 """
 
 
+@SHARES_CLUSTER
 def test_failed_and_unstable_runs_are_rows_and_resume_reruns_only_failed(cluster, tmp_path):
     path = write(tmp_path, FAULTY_SWEEP)
     out = tmp_path / "out"
@@ -235,6 +242,7 @@ def test_failed_and_unstable_runs_are_rows_and_resume_reruns_only_failed(cluster
     assert sorted(outcome.skipped) == sorted([ok["id"], unstable["id"]])
 
 
+@SHARES_CLUSTER
 def test_resume_skips_complete_runs_and_reruns_a_deleted_one(cluster, tmp_path):
     path = write(tmp_path, f"scenario: {BREATHING}\nset: {{duration_s: 0.3}}\n"
                            "grid: {gains.K_adm: [0.05, 0.1, 0.15]}\n")
