@@ -11,11 +11,11 @@ from rcm_drake.plant.station import RcmStation
 from rcm_drake.scenario import DIAGRAMS_DIR, ScenarioError, load_scenario, station_config
 from rcm_drake.sensing.payload_identification import (
     identification_poses,
-    identify_for_scenario,
     identify_payload,
     regressor,
     static_readings,
 )
+from rcm_drake.sim.identification import identify_for_scenario
 
 NOISE = ["sensor.enabled=true", "sensor.noise_scale=1.0", "sensor.seed=1",
          "sensor.bias=[0.01, -0.02, 0.005, 0.3, -0.2, 0.5]"]

@@ -10,9 +10,9 @@ import pytest
 from rcm_drake.cli import main
 from rcm_drake.outputs.replay import shared_meshcat
 from rcm_drake.outputs.run_folder import collect_signals, run_scenario, simulate
-from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
+from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario, station_config
 from rcm_drake.sim.closed_loop import build_closed_loop
-from rcm_drake.sim.rcm_scene import RcmScene, scenario_camera_pose
+from rcm_drake.sim.rcm_scene import RcmScene, port_camera_pose
 
 OVERRIDES = ["duration_s=0.5", "output.replay=false", "trocar_motion.frequency_hz=0.5"]
 
@@ -74,7 +74,7 @@ def test_live_view_changes_nothing_in_the_simulation(runs):
 
 def test_camera_of_the_live_view_is_the_replays(runs):
     s, meshcat, _, _ = runs
-    camera, _ = scenario_camera_pose(s)
+    camera, _ = port_camera_pose(station_config(s), s.trocar_motion)
     # SetCameraPose leaves /Cameras/default at the identity and puts the
     # camera's position, in three.js's y-up axes (x, z, -y), on its object.
     assert transform_in(meshcat, "/Cameras/default") == pytest.approx(np.eye(4))

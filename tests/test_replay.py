@@ -11,13 +11,13 @@ import pytest
 from rcm_drake.analysis import metrics as M
 from rcm_drake.outputs.replay import shared_meshcat, write_replay
 from rcm_drake.outputs.run_folder import run_scenario
-from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
+from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario, station_config
 from rcm_drake.sim.rcm_scene import (
     RcmScene,
     camera_pose,
     choose_metres_per_newton,
+    port_camera_pose,
     rcm_error_foot,
-    scenario_camera_pose,
     torus_mesh,
 )
 
@@ -106,7 +106,7 @@ def test_torus_is_a_closed_ring_about_z():
 
 def test_camera_looks_at_the_port_with_the_breathing_motion_across_the_view():
     s = load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml")
-    camera, target = scenario_camera_pose(s)
+    camera, target = port_camera_pose(station_config(s), s.trocar_motion)
     p_WT = np.array([0.55, 0.0, 0.30])  # iiwa14's default port
     n = np.array([0.15, 0.0, -1.0]) / np.linalg.norm([0.15, 0.0, -1.0])
     assert target == pytest.approx(p_WT + 0.05 * n)

@@ -17,7 +17,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from rcm_drake.control import equations as rm
 from rcm_drake.control.equations import _cross
-from rcm_drake.core.checks import boolean, nonneg, positive
+from rcm_drake.core.checks import boolean, nonneg, positive, sample_period
 from rcm_drake.core.per_step import all_finite, declare_part_ports, declare_plant_context, plant_context
 from rcm_drake.plant import names
 
@@ -183,8 +183,7 @@ class RcmForceEstimator(LeafSystem):
         super().__init__()
         self.config = config if config is not None else EstimatorConfig()
         validate_estimator_config(self.config, "EstimatorConfig")
-        if not (np.isfinite(period) and period > 0):
-            raise ValueError(f"period must be a finite number > 0 s, got {period!r}")
+        sample_period("period", period)
         tare = np.asarray(tare, dtype=float).reshape(-1)
         if tare.shape != (6,) or not np.all(np.isfinite(tare)):
             raise ValueError(f"tare must be 6 finite numbers, got {tare!r}")

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 from rcm_drake.core.checks import nonneg, positive, vec
 
-__all__ = ["GainsConfig", "validate_gains_config"]
+__all__ = ["GainsConfig", "validate_gains_config", "validate_ik_gains"]
 
 
 @dataclass
@@ -25,9 +25,14 @@ class GainsConfig:
     K_rcm: float = 20.0
 
 
+def validate_ik_gains(config: GainsConfig, where: str = "gains") -> None:
+    """The IK's gains (K_ins, null_space_gain): what the IK checks when it is built."""
+    vec(f"{where}.K_ins", config.K_ins, 3, lo=0.0)
+    nonneg(f"{where}.null_space_gain", config.null_space_gain)
+
+
 def validate_gains_config(config: GainsConfig, where: str = "gains") -> None:
     """Raise ScenarioError naming ``where.<field>`` and the allowed values."""
-    vec(f"{where}.K_ins", config.K_ins, 3, lo=0.0)
+    validate_ik_gains(config, where)
     positive(f"{where}.K_adm", config.K_adm)
-    nonneg(f"{where}.null_space_gain", config.null_space_gain)
     positive(f"{where}.K_rcm", config.K_rcm)

@@ -18,8 +18,8 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, DiscreteStateIndex, LeafSystem, ValueProducer
 
 from rcm_drake.control import equations as rm
-from rcm_drake.control.gains import GainsConfig, validate_gains_config
-from rcm_drake.core.checks import bad, is_finite, nonneg, positive
+from rcm_drake.control.gains import GainsConfig, validate_ik_gains
+from rcm_drake.core.checks import bad, is_finite, nonneg, positive, sample_period
 from rcm_drake.core.per_step import all_finite, declare_plant_context, plant_context
 from rcm_drake.plant import names
 from rcm_drake.plant.station import InstrumentConfig
@@ -124,13 +124,11 @@ class AugmentedJacobianIK(LeafSystem):
         self.config = p = config if config is not None else IKConfig()
         self.gains = gains if gains is not None else GainsConfig()
         validate_ik_config(p, "IKConfig")
-        validate_gains_config(self.gains, "GainsConfig")
+        validate_ik_gains(self.gains, "GainsConfig")
         if not (is_finite(eta0) and p.eta_min < eta0 < p.eta_max):
             bad("eta0", eta0, f"a number in (eta_min, eta_max) = ({p.eta_min}, {p.eta_max})")
-        if not (is_finite(period) and period > 0):
-            bad("period", period, "a finite number > 0 s")
         self.eta0 = float(eta0)
-        self.period = float(period)
+        self.period = sample_period("period", period)
         self._plant = plant
         self._robot = (
             plant.GetModelInstanceByName(robot_model_instance)

@@ -44,7 +44,7 @@ import numpy as np
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, ConstantVectorSource, Demultiplexer, LinearSystem
 
-from rcm_drake.core.checks import bad, one_of, positive
+from rcm_drake.core.checks import bad, one_of, positive, whole_multiple
 from rcm_drake.plant.measured_signals import (
     DEFAULT_POSITION_RESOLUTION_RAD,
     MeasuredJointSignals,
@@ -94,9 +94,7 @@ def servo_acceleration_model(n: int, kp: float, kd: float, plant_time_step: floa
     joint (2n); the previous input (n)], zero at rest at q0; output the joint
     accelerations at the sample (n)."""
     h = float(plant_time_step)
-    N = int(round(period / h))
-    if N < 1 or abs(N * h - period) > 1e-9 * period:
-        raise ValueError(f"period {period} s must be a whole multiple of the plant time step {h} s")
+    N = whole_multiple("period", period, h, "the plant time step")
     F = np.array([[1.0 - h * h * kp, h - h * h * kd], [-h * kp, 1.0 - h * kd]])
     G = np.array([[h * h * kp, h * h * kd], [h * kp, h * kd]])
     K = np.array([[-kp, -kd]])
@@ -148,23 +146,25 @@ def acceleration_from_velocity(n: int, period: float, cutoff_hz: float) -> Linea
     return LinearSystem(A, B, C, D, period)
 
 
-def connect_derived_acceleration(builder: DiagramBuilder, controller, scenario, q0,
-                                 robot_state_source, command_position_source=None, connect: bool = True):
-    """Add the acceleration-derivation block of ``scenario.controller_inputs``
-    and connect it to the controller's ``robot_acceleration`` input: from the
-    commanded position in force (servo: ``command_position_source``, e.g. the
-    driver's reported command, else the controller's own q_cmd), the
-    controller's ``robot_desired_state`` (command), or ``robot_state_source``
-    (the measured [q; v]: velocity). Returns the block (its output port 0 is the
-    derived acceleration; ``connect=False`` leaves it unconnected)."""
-    c = scenario.controller_inputs
-    period = scenario.control_period_s
+def connect_derived_acceleration(builder: DiagramBuilder, controller, config: ControllerInputsConfig,
+                                 period: float, station, robot_state_source,
+                                 command_position_source=None, connect: bool = True):
+    """Add the acceleration-derivation block that ``config.acceleration`` names
+    (period: the control period, s) and connect it to the controller's
+    ``robot_acceleration`` input: from the commanded position in force (servo:
+    ``command_position_source``, e.g. the driver's reported command, else the
+    controller's own q_cmd), the controller's ``robot_desired_state`` (command),
+    or ``robot_state_source`` (the measured [q; v]: velocity). The servo model's
+    kp, kd, plant time step and start pose q0 are the station's
+    (``station.config``, ``station.q0``). Returns the block (its output port 0 is
+    the derived acceleration; ``connect=False`` leaves it unconnected)."""
+    c = config
     n = controller.GetInputPort("robot_acceleration").size()
     command = controller.GetOutputPort("robot_desired_state")
     if c.acceleration == "servo":
-        k = c.servo_model_scale
+        k, servo, q0 = c.servo_model_scale, station.config.servo, station.q0
         block = builder.AddNamedSystem("acceleration_servo_model", servo_acceleration_model(
-            n, k * scenario.servo.kp, k * scenario.servo.kd, scenario.plant.time_step, period))
+            n, k * servo.kp, k * servo.kd, station.config.plant.time_step, period))
         if command_position_source is None:
             split = builder.AddNamedSystem("command_position", Demultiplexer([n, n]))
             builder.Connect(command, split.get_input_port())
@@ -186,25 +186,27 @@ def connect_derived_acceleration(builder: DiagramBuilder, controller, scenario, 
     return block
 
 
-def wire_controller_inputs(builder: DiagramBuilder, station, controller, scenario) -> dict:
-    """Connect the station's joint signals to the controller as
-    ``scenario.controller_inputs`` says. ideal: the true ``robot_state`` and
+def wire_controller_inputs(builder: DiagramBuilder, station, controller,
+                           config: ControllerInputsConfig, period: float) -> dict:
+    """Connect the station's joint signals to the controller (its control period
+    ``period``, s) as ``config`` (the scenario's ``controller_inputs``) says.
+    ideal: the true ``robot_state`` and
     ``robot_acceleration`` (today's wiring, nothing added). measured: the
     station's true state through
     :class:`~rcm_drake.plant.measured_signals.MeasuredJointSignals` (plant side),
     and the derived acceleration (control side). Returns the added systems by
     name: ``measured``, ``acceleration`` (empty for ideal)."""
 
-    c = scenario.controller_inputs
+    c = config
     if c.mode == "ideal":
         for name in ("robot_state", "robot_acceleration"):
             builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
         return {}
     measured = builder.AddNamedSystem("measured_joint_signals", MeasuredJointSignals(
-        len(station.q0), station.q0, scenario.control_period_s, c.position_resolution_rad,
+        len(station.q0), station.q0, period, c.position_resolution_rad,
         c.velocity_cutoff_hz))
     builder.Connect(station.GetOutputPort("robot_state"), measured.GetInputPort("robot_state"))
     state = measured.GetOutputPort("robot_state_measured")
     builder.Connect(state, controller.GetInputPort("robot_state"))
-    accel = connect_derived_acceleration(builder, controller, scenario, station.q0, state)
+    accel = connect_derived_acceleration(builder, controller, c, period, station, state)
     return {"measured": measured, "acceleration": accel}

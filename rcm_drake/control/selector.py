@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from rcm_drake.control.estimator import EstimatorConfig
-from rcm_drake.core.checks import bad, nonneg, positive
+from rcm_drake.core.checks import bad, nonneg, positive, sample_period
 from rcm_drake.core.per_step import all_finite, declare_part_ports, sample_index
 
 __all__ = ["SelectorConfig", "validate_selector_config", "GammaCaseSelector", "SELECTION_LAYOUT"]
@@ -89,13 +89,8 @@ class GammaCaseSelector(LeafSystem):
         super().__init__()
         self.config = p = config if config is not None else SelectorConfig()
         validate_selector_config(p, "SelectorConfig")
-        if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
-            raise ValueError(f"period must be a finite number > 0 s, got {period!r}")
-        if not (isinstance(min_lateral_force_N, (int, float)) and math.isfinite(min_lateral_force_N)
-                and min_lateral_force_N >= 0):
-            raise ValueError(
-                f"min_lateral_force_N must be a finite number >= 0 N, got {min_lateral_force_N!r}")
-        self.period = float(period)
+        self.period = sample_period("period", period)
+        nonneg("min_lateral_force_N", min_lateral_force_N)
         self._up = p.tolerance + 0.5 * p.hysteresis
         self._down = p.tolerance - 0.5 * p.hysteresis
         self._min_lat = float(min_lateral_force_N)

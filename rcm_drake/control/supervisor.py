@@ -17,7 +17,7 @@ from typing import NamedTuple
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from rcm_drake.core.checks import boolean, nonneg, positive
+from rcm_drake.core.checks import boolean, nonneg, positive, sample_period
 from rcm_drake.core.per_step import declare_part_ports, sample_index
 
 __all__ = [
@@ -152,10 +152,7 @@ class SafetySupervisor(LeafSystem):
         super().__init__()
         self.config = p = config if config is not None else SupervisorConfig()
         validate_supervisor_config(p, "SupervisorConfig")
-        if isinstance(period, bool) or not (isinstance(period, (int, float)) and isfinite(period)
-                                            and period > 0):
-            raise ValueError(f"period must be a finite number > 0 s, got {period!r}")
-        self.period = float(period)
+        self.period = sample_period("period", period)
         self._vmax = float(p.max_rcm_speed)
         self._f_port = float(p.port_force_limit_N)
         self._f_tip = float(p.tip_force_limit_N)

@@ -11,7 +11,7 @@ import numbers
 from typing import NoReturn
 
 __all__ = ["ScenarioError", "bad", "is_finite", "is_number", "positive", "nonneg", "in_range",
-           "one_of", "vec3", "vec", "boolean", "integer"]
+           "one_of", "vec3", "vec", "boolean", "integer", "sample_period", "whole_multiple"]
 
 
 class ScenarioError(ValueError):
@@ -78,10 +78,30 @@ def boolean(where: str, v) -> None:
         bad(where, v, "true | false")
 
 
-def integer(where: str, v, lo: int, hi: int) -> None:
-    """An int (not a bool) in [lo, hi]."""
-    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or not lo <= v <= hi:
-        bad(where, v, f"an integer in [{lo}, {hi}]")
+def integer(where: str, v, lo: int = 0, hi: int | None = None, what: str = "") -> None:
+    """An int (not a bool) in [lo, hi] (``hi`` None: no upper bound); ``what`` is
+    added to the message (e.g. where a range comes from)."""
+    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < lo or (hi is not None and v > hi):
+        allowed = f"an integer >= {lo}" if hi is None else f"an integer in [{lo}, {hi}]"
+        bad(where, v, allowed + (f" {what}" if what else ""))
+
+
+def sample_period(where: str, v) -> float:
+    """A sample period: a finite number > 0 (s). Returns it as a float."""
+    if not (is_finite(v) and v > 0):
+        bad(where, v, "a finite number > 0 s")
+    return float(v)
+
+
+def whole_multiple(where: str, v, step: float, step_name: str, allow_zero: bool = False) -> int:
+    """``v`` = k ``step`` for a whole k >= 1 (k >= 0 with ``allow_zero``), to 1e-9
+    relative; ``step_name`` names the step in the message (e.g. ``plant.time_step``).
+    Returns k."""
+    k = v / step if is_finite(v) and is_finite(step) and step > 0 else math.nan
+    if not (math.isfinite(k) and abs(k - round(k)) <= 1e-9 * max(1.0, abs(k))
+            and round(k) >= (0 if allow_zero else 1)):
+        bad(where, v, f"{'0 or ' if allow_zero else ''}a whole multiple of {step_name} ({step:g})")
+    return int(round(k))
 
 
 def vec(where: str, v, n: int, lo: float | None = None, strict: bool = False,

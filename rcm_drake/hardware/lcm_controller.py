@@ -152,7 +152,7 @@ class LcmController:
             builder.Connect(controller.GetOutputPort("robot_desired_state"), in_force.command_input)
             builder.Connect(in_force.predicted_output, align.uncertain_input)
             accel = connect_derived_acceleration(
-                builder, controller, s, station.q0, state.get_output_port(),
+                builder, controller, s.controller_inputs, s.control_period_s, station, state.get_output_port(),
                 command_position_source=in_force.p_output, connect=False)
             accel_out = accel.get_output_port()
         else:  # ideal: the simulated driver's true accelerations (its truth channel)

@@ -3,7 +3,7 @@ behaviour and the message-level faults of each channel (see docs/lcm.md)."""
 import math
 from dataclasses import dataclass, field
 
-from rcm_drake.core.checks import bad, nonneg, positive
+from rcm_drake.core.checks import bad, in_range, integer, nonneg, positive, whole_multiple
 from rcm_drake.lcm.links import LinkFaults, validate_link_faults
 
 __all__ = ["ChannelsConfig", "DriverConfig", "FaultsConfig", "LcmConfig", "validate_lcm_config",
@@ -82,13 +82,10 @@ def validate_lcm_config(c: LcmConfig, where: str = "lcm") -> None:
         bad(f"{where}.channels", names, "five different channel names")
     d = c.driver
     T = d.status_period_s
-    positive(f"{where}.driver.status_period_s", T)
-    ms = T * 1e3
-    if not (abs(ms - round(ms)) < 1e-9 and 1 <= round(ms) <= 100):
-        bad(f"{where}.driver.status_period_s", T, "a whole number of milliseconds in [0.001, 0.1] s")
+    in_range(f"{where}.driver.status_period_s", T, 0.001, 0.1, "s")
+    whole_multiple(f"{where}.driver.status_period_s", T, 0.001, "a millisecond")
     n = d.invalid_utime_samples
-    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-        bad(f"{where}.driver.invalid_utime_samples", n, "an integer >= 0")
+    integer(f"{where}.driver.invalid_utime_samples", n)
     nonneg(f"{where}.driver.command_guard_s", d.command_guard_s)
     if n * T < d.command_guard_s - 1e-12:
         bad(f"{where}.driver.invalid_utime_samples", n,
@@ -100,6 +97,4 @@ def validate_lcm_config(c: LcmConfig, where: str = "lcm") -> None:
     for name in ("status", "command", "ft"):
         validate_link_faults(getattr(c.faults, name), f"{where}.faults.{name}")
     positive(f"{where}.start_tolerance_rad", c.start_tolerance_rad)
-    n = c.max_free_run_periods
-    if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= 10:
-        bad(f"{where}.max_free_run_periods", n, "an integer in [0, 10]")
+    integer(f"{where}.max_free_run_periods", c.max_free_run_periods, 0, 10)

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from drake import lcmt_force_torque, lcmt_iiwa_command, lcmt_iiwa_status
 
-from rcm_drake.core.checks import bad, in_range, nonneg
+from rcm_drake.core.checks import bad, in_range, integer, nonneg
 
 __all__ = ["FaultWindow", "LinkFaults", "validate_link_faults", "FaultyLink", "MESSAGE_FAULTS"]
 
@@ -60,15 +60,12 @@ class LinkFaults:
 
 
 def validate_link_faults(f: LinkFaults, where: str) -> None:
-    n = f.latency_periods
-    if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= 200:
-        bad(f"{where}.latency_periods", n, "an integer in [0, 200]")
+    integer(f"{where}.latency_periods", f.latency_periods, 0, 200)
     in_range(f"{where}.drop_rate", f.drop_rate, 0.0, 1.0)
     if f.drop_rate >= 1.0:
         bad(f"{where}.drop_rate", f.drop_rate, "a number in [0, 1)")
     in_range(f"{where}.jitter_periods", f.jitter_periods, 0.0, 200.0)
-    if isinstance(f.seed, bool) or not isinstance(f.seed, int) or f.seed < 0:
-        bad(f"{where}.seed", f.seed, "an integer >= 0")
+    integer(f"{where}.seed", f.seed)
     for kind in MESSAGE_FAULTS:
         for i, w in enumerate(getattr(f, kind)):
             nonneg(f"{where}.{kind}[{i}].start_s", w.start_s)

@@ -30,7 +30,7 @@ from pydrake.multibody.plant import AddMultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 
 from rcm_drake.analysis import metrics as M
-from rcm_drake.plant.station import add_surgical_setup
+from rcm_drake.plant.station import StationConfig, add_surgical_setup
 from rcm_drake.scenario import Scenario, station_config
 from rcm_drake.sim.rcm_scene import (
     ARROWS,
@@ -61,11 +61,10 @@ def shared_meshcat() -> Meshcat:
 FORCE_SIGNALS = {"f_port": "f_port_W", "f_rcm_hat": "f_rcm_hat_W", "f_tip": "f_tip_W"}
 
 
-def add_plant_illustration(scenario: Scenario, meshcat: Meshcat, prefix: str = "scene"):
-    """A plant with the scenario's set-up (no physics run), illustrated in
+def add_plant_illustration(config: StationConfig, meshcat: Meshcat, prefix: str = "scene"):
+    """A plant with the station's set-up (no physics run), illustrated in
     ``meshcat`` under ``prefix``. Returns (diagram, plant, handles, visualizer)."""
     builder = DiagramBuilder()
-    config = station_config(scenario)
     plant, scene_graph = AddMultibodyPlant(config.plant, builder)
     handles = add_surgical_setup(plant, config)
     plant.Finalize()
@@ -85,7 +84,8 @@ def write_replay(scenario: Scenario, signals: dict, path: Path, fps: float = 25.
     meshcat = meshcat or shared_meshcat()
     meshcat.Delete()
     meshcat.DeleteRecording()
-    diagram, plant, handles, visualizer = add_plant_illustration(scenario, meshcat)
+    station = station_config(scenario)
+    diagram, plant, handles, visualizer = add_plant_illustration(station, meshcat)
     context = diagram.CreateDefaultContext()
     plant_context = plant.GetMyMutableContextFromRoot(context)
 
@@ -95,7 +95,7 @@ def write_replay(scenario: Scenario, signals: dict, path: Path, fps: float = 25.
         metres_per_newton = choose_metres_per_newton(peak)
     scene = RcmScene(meshcat, metres_per_newton)
     scene.add_objects()
-    frame_camera(meshcat, scenario)
+    frame_camera(meshcat, station, scenario.trocar_motion)
 
     t = np.asarray(signals["t"], float)
     q = signals["q"]

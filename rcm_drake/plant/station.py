@@ -279,8 +279,8 @@ def _add_instrument(plant: MultibodyPlant, config: InstrumentConfig, mount_frame
 
 
 def add_surgical_setup(plant: MultibodyPlant, config: StationConfig) -> SetupHandles:
-    """Add robot, tool, instrument and trocar to ``plant`` (not finalized)."""
-    validate_station_config(config)
+    """Add robot, tool, instrument and trocar to ``plant`` (not finalized).
+    ``config`` is taken as checked (RcmStation and the scenario loader check it)."""
     spec = ROBOTS[config.robot]
     parser = _make_parser(plant)
     if config.robot_source == "drake_models":

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rcm_drake.core.checks import ScenarioError, bad, in_range, positive
+from rcm_drake.core.checks import ScenarioError, bad, in_range, integer, positive
 
 __all__ = ["breathing_displacement", "heartbeat_displacement", "read_recorded_csv",
            "resolve_relative_files", "validate_trocar_kinds", "MAX_DISPLACEMENT_M"]
@@ -118,9 +118,7 @@ def resolve_relative_files(layer: dict, folder) -> None:
 def validate_trocar_kinds(m, where: str) -> None:
     """Checks of the fields of the kinds breathing, breathing_heartbeat, recorded."""
     if m.kind in ("breathing", "breathing_heartbeat"):
-        n = m.breathing_n
-        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 5:
-            bad(f"{where}.breathing_n", m.breathing_n, "an integer in 1..5 (Lujan et al.: 1..3)")
+        integer(f"{where}.breathing_n", m.breathing_n, 1, 5, "(Lujan et al.: 1..3)")
     if m.kind == "breathing_heartbeat":
         in_range(f"{where}.heartbeat_amplitude_m", m.heartbeat_amplitude_m, 0.0, 0.01, "m")
         positive(f"{where}.heartbeat_hz", m.heartbeat_hz)

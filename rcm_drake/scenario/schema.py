@@ -33,7 +33,7 @@ from rcm_drake.control.laws.hybrid.observer import ObserverConfig, validate_obse
 from rcm_drake.control.laws.oracle import OracleConfig, validate_oracle_config
 from rcm_drake.control.selector import SelectorConfig, validate_selector_config
 from rcm_drake.control.supervisor import SupervisorConfig, validate_supervisor_config
-from rcm_drake.core.checks import ScenarioError, bad, in_range, one_of, positive
+from rcm_drake.core.checks import ScenarioError, bad, in_range, one_of, positive, whole_multiple
 from rcm_drake.lcm.config import LcmConfig, validate_lcm_config
 from rcm_drake.plant.station import StationConfig, validate_station_config
 from rcm_drake.scenario.breathing import resolve_relative_files
@@ -307,10 +307,7 @@ def validate_scenario(s: Scenario) -> None:
     one_of("controller", s.controller, tuple(LAWS))
     positive("duration_s", s.duration_s)
     in_range("control_period_s", s.control_period_s, 0.0, 0.01, "s", open_lo=True)
-    ratio = s.control_period_s / s.plant.time_step
-    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-        bad("control_period_s", s.control_period_s,
-            f"a whole multiple of plant.time_step ({s.plant.time_step})")
+    whole_multiple("control_period_s", s.control_period_s, s.plant.time_step, "plant.time_step")
     validate_gains_config(s.gains)
     validate_trocar_motion_config(s.trocar_motion)
     validate_tip_trajectory_config(s.tip_trajectory)

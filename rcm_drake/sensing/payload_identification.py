@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from rcm_drake.core.checks import bad, one_of
+from rcm_drake.core.checks import integer, one_of
 from rcm_drake.core.per_step import sample_index
 from rcm_drake.plant import names
 from rcm_drake.sensing.sensor_model import FtSensorModel
@@ -63,13 +63,9 @@ class PayloadConfig:
 
 def validate_payload_config(c: PayloadConfig, where: str = "payload") -> None:
     one_of(f"{where}.source", c.source, SOURCES)
-    if isinstance(c.n_poses, bool) or not isinstance(c.n_poses, int) or not 4 <= c.n_poses <= MAX_POSES:
-        bad(f"{where}.n_poses", c.n_poses, f"an integer in [4, {MAX_POSES}]")
-    if isinstance(c.samples_per_pose, bool) or not isinstance(c.samples_per_pose, int) or c.samples_per_pose < 1:
-        bad(f"{where}.samples_per_pose", c.samples_per_pose, "an integer >= 1")
-    if isinstance(c.seed_offset, bool) or not isinstance(c.seed_offset, int) or c.seed_offset < 0:
-        bad(f"{where}.seed_offset", c.seed_offset, "an integer >= 0")
-
+    integer(f"{where}.n_poses", c.n_poses, 4, MAX_POSES)
+    integer(f"{where}.samples_per_pose", c.samples_per_pose, 1)
+    integer(f"{where}.seed_offset", c.seed_offset)
 
 @dataclass
 class PayloadEstimate:

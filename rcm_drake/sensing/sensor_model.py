@@ -29,7 +29,7 @@ from pydrake.common import RandomDistribution
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Demultiplexer, LinearSystem, PassThrough, RandomSource, ZeroOrderHold
 
-from rcm_drake.core.checks import bad, boolean, integer, is_number, nonneg, positive, vec
+from rcm_drake.core.checks import bad, boolean, integer, is_number, nonneg, positive, sample_period, vec
 from rcm_drake.core.per_step import all_finite, sample_index
 
 __all__ = [
@@ -174,14 +174,6 @@ def validate_filter_config(config: FilterConfig, where: str = "filter") -> None:
         bad(f"{where}.cutoff_hz", config.cutoff_hz, "a number >= 0 (0 or .inf: no filter)")
 
 
-def _check_period(name, value):
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-        math.isfinite(value) and value > 0
-    ):
-        raise ValueError(f"{name} must be a finite number > 0 s, got {value!r}")
-    return float(value)
-
-
 _NAN6 = [math.nan] * 6
 
 
@@ -230,7 +222,7 @@ class FtSensorModel(Diagram):
         Diagram.__init__(self)
         self.config = p = config if config is not None else SensorConfig()
         validate_sensor_config(p, "SensorConfig")
-        self.period = _check_period("period", period)
+        self.period = sample_period("period", period)
         builder = DiagramBuilder()
         readout = builder.AddNamedSystem("readout", FtReadout(p, self.period))
         self.readout = readout
@@ -270,9 +262,8 @@ class FtReadout(LeafSystem):
 
     def __init__(self, config: SensorConfig, period: float):
         super().__init__()
-        p = config
-        validate_sensor_config(p, "SensorConfig")
-        self._period = _check_period("period", period)
+        p = config  # checked by FtSensorModel, which builds this block
+        self._period = float(period)
         self._dropouts = _intervals(p, "dropouts", self._period) if p.enabled else []
         self._bursts = _intervals(p, "nonfinite_bursts", self._period) if p.enabled else []
         std = _six(p, "noise_std") * float(p.noise_scale)
@@ -381,9 +372,8 @@ class ForceLowPass(Diagram):
             cutoff_hz >= 0
         ):
             raise ValueError(f"cutoff_hz must be a number >= 0 Hz (0 or inf: pass-through), got {cutoff_hz!r}")
-        self.period = _check_period("period", period)
-        if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
-            raise ValueError(f"size must be an int >= 1, got {size!r}")
+        self.period = sample_period("period", period)
+        integer("size", size, 1)
         self.size = n = int(size)
         self.cutoff_hz = float(cutoff_hz)
         self.alpha = a = lowpass_alpha(self.cutoff_hz, self.period)

@@ -26,7 +26,7 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
-from rcm_drake.core.checks import bad, in_range, nonneg
+from rcm_drake.core.checks import in_range, integer, nonneg, whole_multiple
 from rcm_drake.plant.station import port_geometry
 
 __all__ = ["TrackerConfig", "validate_tracker_config", "frame_steps", "TrocarTracker"]
@@ -51,22 +51,17 @@ def frame_steps(config: "TrackerConfig", period: float) -> int:
 
 
 def validate_tracker_config(c: TrackerConfig, where: str, period: float | None = None) -> None:
+    """Raise ScenarioError naming ``where.<field>``; with the control ``period``, also
+    that the latency and the frame period are whole numbers of it."""
     in_range(f"{where}.latency_s", c.latency_s, 0.0, 1.0, "s")
-    if period is not None:
-        steps = c.latency_s / period
-        if abs(steps - round(steps)) > 1e-9:
-            bad(f"{where}.latency_s", c.latency_s,
-                f"a whole multiple of control_period_s ({period})")
     in_range(f"{where}.frame_period_s", c.frame_period_s, 0.0, 1.0, "s")
-    if period is not None and c.frame_period_s > 0:
-        steps = c.frame_period_s / period
-        if abs(steps - round(steps)) > 1e-9:
-            bad(f"{where}.frame_period_s", c.frame_period_s,
-                f"0 or a whole multiple of control_period_s ({period})")
+    if period is not None:
+        whole_multiple(f"{where}.latency_s", c.latency_s, period, "control_period_s", allow_zero=True)
+        whole_multiple(f"{where}.frame_period_s", c.frame_period_s, period, "control_period_s",
+                       allow_zero=True)
     nonneg(f"{where}.position_noise_m", c.position_noise_m)
     nonneg(f"{where}.velocity_noise_m_s", c.velocity_noise_m_s)
-    if isinstance(c.seed, bool) or not isinstance(c.seed, int) or c.seed < 0:
-        bad(f"{where}.seed", c.seed, "an integer >= 0")
+    integer(f"{where}.seed", c.seed)
 
 
 class TrocarTracker(Diagram):

@@ -117,7 +117,7 @@ def build_closed_loop(scenario: Scenario, log: bool = True, meshcat=None) -> Clo
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", RcmStation(station_config(s)))
     controller = builder.AddSystem(RcmController(s, station))
-    inputs = wire_controller_inputs(builder, station, controller, s)
+    inputs = wire_controller_inputs(builder, station, controller, s.controller_inputs, s.control_period_s)
     sensor = None
     if s.sensor.enabled:
         # The sensor's imperfections sit between the plant and the controller.
@@ -167,7 +167,7 @@ def build_closed_loop(scenario: Scenario, log: bool = True, meshcat=None) -> Clo
             sink.set_name(f"log_{name}")
             loggers[name] = sink
     if meshcat is not None:
-        add_live_view(builder, systems, meshcat, s)
+        add_live_view(builder, systems, meshcat, s.trocar_motion)
     diagram = builder.Build()
     diagram.set_name(f"rcm_closed_loop_{s.robot}_{s.controller}")
     return ClosedLoop(diagram=diagram, station=station, blocks=blocks,

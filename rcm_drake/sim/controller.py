@@ -36,7 +36,7 @@ def make_blocks(scenario: Scenario, station: RcmStation) -> dict:
     tare = np.zeros(6)
     payload = {}
     if s.payload.source == "identified":  # identification before the loop; its bias is the tare
-        payload = estimator_payload_params(identify(s, station)[0])
+        payload = estimator_payload_params(identify(s.payload, s.sensor, period, station)[0])
         tare = np.asarray(payload.pop("tare"))
     elif s.estimator.tare_s > 0:
         pc = plant.CreateDefaultContext()

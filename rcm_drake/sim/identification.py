@@ -8,12 +8,14 @@ from rcm_drake.plant import names
 from rcm_drake.plant.station import RcmStation
 from rcm_drake.scenario import station_config
 from rcm_drake.sensing.payload_identification import (
+    PayloadConfig,
     estimator_payload_params,
     identification_poses,
     identify_payload,
     sensed_means,
     static_readings,
 )
+from rcm_drake.sensing.sensor_model import SensorConfig
 
 __all__ = ["identify", "identify_for_scenario", "true_payload", "report_text"]
 
@@ -27,18 +29,18 @@ def true_payload(station):
     return float(M.get_mass()), np.array(M.get_com())
 
 
-def identify(scenario, station) -> tuple:
-    """Run the identification of the scenario's payload on ``station`` (the data
+def identify(payload: PayloadConfig, sensor: SensorConfig, period: float, station) -> tuple:
+    """Run the payload identification that ``payload`` describes on ``station``,
+    read through the sensor model ``sensor`` sampled every ``period`` s (the data
     and the fit of the module docstring). Returns (PayloadEstimate, poses)."""
-    s = scenario
     plant = station.control_plant
     robot = station.control_handles.robot
     lower = plant.GetPositionsFromArray(robot, plant.GetPositionLowerLimits())
     upper = plant.GetPositionsFromArray(robot, plant.GetPositionUpperLimits())
-    poses = identification_poses(station.q0, lower, upper, s.payload.n_poses)
+    poses = identification_poses(station.q0, lower, upper, payload.n_poses)
     g_S, true_readings, _ = static_readings(station, poses)
-    means, sigma = sensed_means(true_readings, s.sensor, s.payload.samples_per_pose,
-                                s.control_period_s, s.sensor.seed + s.payload.seed_offset)
+    means, sigma = sensed_means(true_readings, sensor, payload.samples_per_pose,
+                                period, sensor.seed + payload.seed_offset)
     return identify_payload(g_S, means, sigma), poses
 
 
@@ -51,7 +53,7 @@ def identify_for_scenario(scenario, station=None) -> dict:
 
     s = scenario
     station = station or RcmStation(station_config(s))
-    est, poses = identify(s, station)
+    est, poses = identify(s.payload, s.sensor, s.control_period_s, station)
     m_true, c_true = true_payload(station)
     b_true = np.asarray(s.sensor.bias, float) if s.sensor.enabled else np.zeros(6)
     errors = dict(mass_rel=(est.mass_kg - m_true) / m_true,

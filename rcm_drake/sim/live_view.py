@@ -15,6 +15,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
 from rcm_drake.plant.station import RcmStation
+from rcm_drake.scenario.trajectories import TrocarMotionConfig
 from rcm_drake.sim.rcm_scene import RcmScene, SceneFrame, frame_camera
 
 #: Vector inputs of :class:`RcmSceneLive`: name -> (system key, output port).
@@ -59,10 +60,12 @@ class RcmSceneLive(LeafSystem):
         return EventStatus.Succeeded()
 
 
-def add_live_view(builder: DiagramBuilder, systems: dict, meshcat: Meshcat, scenario,
-                  period: float = 1.0 / 32, metres_per_newton: float = 0.05):
+def add_live_view(builder: DiagramBuilder, systems: dict, meshcat: Meshcat,
+                  trocar_motion: TrocarMotionConfig, period: float = 1.0 / 32,
+                  metres_per_newton: float = 0.05):
     """Add the live view to a closed loop under construction. ``systems``
-    maps "station" and "controller" to the loop's systems. Returns
+    maps "station" and "controller" to the loop's systems; the camera is framed
+    on the station's port and ``trocar_motion`` (the scenario's). Returns
     (visualizer, RcmSceneLive)."""
     station: RcmStation = systems["station"]
     meshcat.Delete()
@@ -77,5 +80,5 @@ def add_live_view(builder: DiagramBuilder, systems: dict, meshcat: Meshcat, scen
     for name, (key, port) in LIVE_INPUTS.items():
         builder.Connect(systems[key].GetOutputPort(port), live.vector_inputs[name])
     builder.Connect(station.GetOutputPort("body_poses"), live.body_poses_input)
-    frame_camera(meshcat, scenario)
+    frame_camera(meshcat, station.config, trocar_motion)
     return visualizer, live

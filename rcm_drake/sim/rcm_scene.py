@@ -32,8 +32,8 @@ import numpy as np
 from pydrake.geometry import Cylinder, Meshcat, MeshcatCone, MeshcatParams, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 
-from rcm_drake.plant.station import port_geometry
-from rcm_drake.scenario import station_config
+from rcm_drake.plant.station import StationConfig, port_geometry
+from rcm_drake.scenario.trajectories import TrocarMotionConfig
 
 ROOT = "rcm"
 
@@ -256,17 +256,18 @@ def camera_pose(p_W_trocar, n_W, motion_W=None, distance_m: float = 0.38,
     return target + distance_m * direction, target
 
 
-def scenario_camera_pose(scenario) -> tuple:
-    """:func:`camera_pose` for a scenario's port, insertion direction and
-    trocar motion."""
+def port_camera_pose(station: StationConfig, trocar_motion: TrocarMotionConfig) -> tuple:
+    """:func:`camera_pose` for the station's port and insertion direction and the
+    trocar's motion (the scenario's ``trocar_motion``)."""
 
-    p_WT, n_W, _, _ = port_geometry(station_config(scenario))
-    m = scenario.trocar_motion
+    p_WT, n_W, _, _ = port_geometry(station)
+    m = trocar_motion
     return camera_pose(p_WT, n_W, None if m.kind == "none" else np.asarray(m.direction_W))
 
 
-def frame_camera(meshcat: Meshcat, scenario) -> tuple:
-    """Point Meshcat's camera at the scenario's port; returns (camera, target)."""
-    camera, target = scenario_camera_pose(scenario)
+def frame_camera(meshcat: Meshcat, station: StationConfig, trocar_motion: TrocarMotionConfig) -> tuple:
+    """Point Meshcat's camera at the station's port (:func:`port_camera_pose`);
+    returns (camera, target)."""
+    camera, target = port_camera_pose(station, trocar_motion)
     meshcat.SetCameraPose(camera, target)
     return camera, target
