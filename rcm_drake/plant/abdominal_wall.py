@@ -126,7 +126,9 @@ class _WallScratch:
 
 
 class AbdominalWall(LeafSystem):
-    """Wall spring-damper plus scripted forces on the shaft.
+    """Wall spring-damper plus scripted forces on the shaft: a part of
+    :class:`~rcm_drake.plant.station.RcmStation`, which checks its config (the
+    station's ``environment``) with the rest of the station's.
 
     Input ``plant_state``: the plant's full state. Input ``external_force_W``
     (6): scripted force on the shaft at its tip ``ins`` (first 3) and at the
@@ -151,7 +153,6 @@ class AbdominalWall(LeafSystem):
 
     def __init__(self, plant: MultibodyPlant, config: EnvironmentConfig):
         LeafSystem.__init__(self)
-        validate_environment_config(config, "EnvironmentConfig")
         self._plant = plant
         self._shaft = plant.GetBodyByName(names.SHAFT)
         self._trocar = plant.GetBodyByName(names.TROCAR)
