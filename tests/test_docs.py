@@ -236,8 +236,15 @@ def test_law_inputs_table_is_law_inputs():
     assert sorted(documented) == sorted(LAW_INPUTS), (
         f"missing: {sorted(set(LAW_INPUTS) - set(documented))}; "
         f"not law inputs: {sorted(set(documented) - set(LAW_INPUTS))}")
-    for name, (size, _) in LAW_INPUTS.items():
-        assert documented[name] == str(size), (name, documented[name], size)
+    for name, spec in LAW_INPUTS.items():
+        assert documented[name] == str(_size(spec)), (name, documented[name], spec)
+
+
+def _size(spec) -> int:
+    """A LAW_INPUTS entry's size: the entry itself, its ``size``, or its first item."""
+    if isinstance(spec, int):
+        return spec
+    return spec.size if hasattr(spec, "size") else spec[0]
 
 
 def test_rcm_laws_section_names_every_registered_law():
