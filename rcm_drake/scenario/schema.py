@@ -43,7 +43,7 @@ from rcm_drake.control.laws.registry import (
 )
 from rcm_drake.control.selector import SelectorConfig, validate_selector_config
 from rcm_drake.control.supervisor import SupervisorConfig, validate_supervisor_config
-from rcm_drake.core.checks import ScenarioError, bad, in_range, positive
+from rcm_drake.core.checks import ScenarioError, bad, in_range, positive, whole_multiple
 from rcm_drake.core.typed import check_types, config_fields, one_line
 from rcm_drake.lcm.config import LcmConfig, validate_lcm_config
 from rcm_drake.plant.robots import tag_robot_mapping
@@ -320,10 +320,7 @@ def validate_scenario(s: Scenario) -> None:
     check_law_settings(resolve_law(s.controller), s)  # the law, and its own settings
     positive("duration_s", s.duration_s)
     in_range("control_period_s", s.control_period_s, 0.0, 0.01, "s", open_lo=True)
-    ratio = s.control_period_s / s.plant.time_step
-    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-        bad("control_period_s", s.control_period_s,
-            f"a whole multiple of plant.time_step ({s.plant.time_step})")
+    whole_multiple("control_period_s", s.control_period_s, s.plant.time_step, "plant.time_step")
     validate_gains_config(s.gains)
     validate_trocar_motion_config(s.trocar_motion)
     validate_tip_trajectory_config(s.tip_trajectory)
