@@ -118,12 +118,12 @@ def resolve_relative_files(layer: dict, folder) -> None:
 
 
 def validate_trocar_kinds(m, where: str) -> None:
-    """Checks of the fields of the kinds breathing, breathing_heartbeat, recorded."""
-    if m.kind in ("breathing", "breathing_heartbeat"):
-        integer(f"{where}.breathing_n", m.breathing_n, 1, 5, "(Lujan et al.: 1..3)")
-    if m.kind == "breathing_heartbeat":
-        in_range(f"{where}.heartbeat_amplitude_m", m.heartbeat_amplitude_m, 0.0, 0.01, "m")
-        positive(f"{where}.heartbeat_hz", m.heartbeat_hz)
+    """Checks of the fields of the kinds breathing, breathing_heartbeat, recorded (each
+    field is checked whatever the kind: an out-of-range value is an error even where
+    the kind does not read it)."""
+    integer(f"{where}.breathing_n", m.breathing_n, 1, 5, "(Lujan et al.: 1..3)")
+    in_range(f"{where}.heartbeat_amplitude_m", m.heartbeat_amplitude_m, 0.0, 0.01, "m")
+    positive(f"{where}.heartbeat_hz", m.heartbeat_hz)
     if m.kind in ("breathing", "breathing_heartbeat") and (
             m.amplitude_m + (m.heartbeat_amplitude_m if m.kind == "breathing_heartbeat" else 0.0)
             > MAX_DISPLACEMENT_M):
