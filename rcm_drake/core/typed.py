@@ -44,7 +44,7 @@ def describe(tp) -> str:
     if tp is dict:
         return "a mapping"
     return {float: "a number", int: "an integer", bool: "true or false",
-            str: "a string"}.get(tp, str(tp))
+            str: "a string", type(None): "null"}.get(tp, str(tp))
 
 
 _SCALAR_OK = {
@@ -53,6 +53,7 @@ _SCALAR_OK = {
     bool: lambda v: isinstance(v, bool),
     str: lambda v: isinstance(v, str),
     dict: lambda v: isinstance(v, dict),  # a free mapping (checked by its owner)
+    type(None): lambda v: v is None,  # the None of an Optional (YAML null)
 }
 
 

@@ -10,6 +10,7 @@ the port frame is world-aligned) out of the plant state, a Multiplexer stacks
 (seeded through the closed loop's context, see ``TrocarTracker.seed_context``) adds the
 noise through a MatrixGain and an Adder.
 """
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,22 +27,30 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
-from rcm_drake.core.checks import bad, in_range, nonneg
+from rcm_drake.core.checks import ScenarioError, bad, in_range, nonneg
 from rcm_drake.plant.station import port_geometry
 
-__all__ = ["TrackerConfig", "validate_tracker_config", "frame_steps", "TrocarTracker"]
+__all__ = ["TrackerConfig", "validate_tracker_config", "frame_steps", "TrocarTracker", "REQUIRED"]
+
+
+#: What a tracker must state (no defaults: there is no generic tracker, and a perfect
+#: one is a choice to be written down, all of them 0).
+REQUIRED = ("latency_s", "position_noise_m", "frame_period_s")
 
 
 @dataclass
 class TrackerConfig:
-    """The trocar tracker. Defaults: a perfect one (no latency, no noise, a frame every
-    control period)."""
+    """The trocar tracker. No defaults for what it measures: ``latency_s``,
+    ``position_noise_m`` and ``frame_period_s`` must be stated (NaN: not stated; a
+    perfect tracker is all three 0, written out); ``velocity_noise_m_s`` too for a law
+    that reads the velocity (the oracle; unstated, the velocity output is noise-free
+    and a law that reads positions only, the hybrid observer, leaves it unread)."""
 
-    latency_s: float = 0.0  # s, a whole number of control periods
-    position_noise_m: float = 0.0  # per-axis standard deviation per frame (m)
-    velocity_noise_m_s: float = 0.0  # per-axis standard deviation per frame (m/s)
+    latency_s: float = math.nan  # s, a whole number of control periods
+    position_noise_m: float = math.nan  # per-axis standard deviation per frame (m)
+    velocity_noise_m_s: float = math.nan  # per-axis standard deviation per frame (m/s)
     #: s between frames, a whole number of control periods (0: every control period).
-    frame_period_s: float = 0.0
+    frame_period_s: float = math.nan
     seed: int = 0
 
 
@@ -50,7 +59,21 @@ def frame_steps(config: "TrackerConfig", period: float) -> int:
     return max(int(round(config.frame_period_s / period)), 1)
 
 
-def validate_tracker_config(c: TrackerConfig, where: str, period: float | None = None) -> None:
+def _stated(value) -> bool:
+    return not (isinstance(value, float) and math.isnan(value))
+
+
+def validate_tracker_config(c: TrackerConfig, where: str, period: float | None = None,
+                            reads_velocity: bool = False) -> None:
+    """Range checks naming ``where.field``; every field of :data:`REQUIRED` (and
+    ``velocity_noise_m_s`` when ``reads_velocity``) must be stated."""
+    required = REQUIRED + (("velocity_noise_m_s",) if reads_velocity else ())
+    for name in required:
+        if not _stated(getattr(c, name)):
+            raise ScenarioError(
+                f"{where}.{name}: not stated; allowed: a number (a tracker states its "
+                f"{', '.join(required)}: there is no default tracker; a perfect one is all of "
+                "them 0)")
     in_range(f"{where}.latency_s", c.latency_s, 0.0, 1.0, "s")
     if period is not None:
         steps = c.latency_s / period
@@ -64,7 +87,8 @@ def validate_tracker_config(c: TrackerConfig, where: str, period: float | None =
             bad(f"{where}.frame_period_s", c.frame_period_s,
                 f"0 or a whole multiple of control_period_s ({period})")
     nonneg(f"{where}.position_noise_m", c.position_noise_m)
-    nonneg(f"{where}.velocity_noise_m_s", c.velocity_noise_m_s)
+    if _stated(c.velocity_noise_m_s):
+        nonneg(f"{where}.velocity_noise_m_s", c.velocity_noise_m_s)
     if isinstance(c.seed, bool) or not isinstance(c.seed, int) or c.seed < 0:
         bad(f"{where}.seed", c.seed, "an integer >= 0")
 
@@ -104,7 +128,8 @@ class TrocarTracker(Diagram):
             b.Connect(out, delay.get_input_port())
             out = delay.get_output_port()
         self.random_source = None
-        sigma = [config.position_noise_m] * 3 + [config.velocity_noise_m_s] * 3
+        v_noise = config.velocity_noise_m_s if _stated(config.velocity_noise_m_s) else 0.0
+        sigma = [config.position_noise_m] * 3 + [v_noise] * 3
         if any(sigma):
             self.random_source = b.AddNamedSystem(
                 "noise", RandomSource(RandomDistribution.kGaussian, 6, period))

@@ -8,10 +8,13 @@ toward the measured position, in all three directions (lateral and along the sha
 with ``x_m, v_m`` the tracker's measurement (:mod:`rcm_drake.sensing.trocar_tracker`,
 latency and noise configurable) and x_rcm the controller's RCM point. With a perfect
 tracker it is the reference row: what a perfect trocar estimate would give. It ignores
-the forces (a tip contact cannot move it either).
+the forces (a tip contact cannot move it either). The tracker has no default: a scenario
+states the one the oracle assumes (``law_settings.tracker``: latency, position and
+velocity noise, frame period; a perfect one is all of them 0, written out).
 """
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem
@@ -22,7 +25,7 @@ from rcm_drake.control.laws.interface import (
     declare_settings,
     load_law_settings,
 )
-from rcm_drake.core.checks import bad, nonneg, positive
+from rcm_drake.core.checks import ScenarioError, bad, nonneg, positive
 from rcm_drake.sensing.trocar_tracker import TrackerConfig, validate_tracker_config
 
 __all__ = ["OracleConfig", "validate_oracle_config", "oracle_velocity", "OracleLaw",
@@ -32,14 +35,14 @@ __all__ = ["OracleConfig", "validate_oracle_config", "oracle_velocity", "OracleL
 @dataclass
 class OracleConfig:
     """The oracle law's settings (``law_settings`` of ``controller: oracle``): its gain
-    and lead, and the trocar tracker it reads."""
+    and lead, and the trocar tracker it reads (no default: it must be stated)."""
 
     K_p: float = 50.0  # 1/s, correction toward the measured trocar (3-D)
     #: Extrapolate the measurement by the tracker's latency (tracker.latency_s).
     compensate_latency: bool = True
     #: A further lead (s) for the loop's own latency.
     lead_s: float = 0.0
-    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    tracker: Optional[TrackerConfig] = None
 
 
 def validate_oracle_config(c: OracleConfig, where: str, control_period_s: float | None = None) -> None:
@@ -49,8 +52,12 @@ def validate_oracle_config(c: OracleConfig, where: str, control_period_s: float 
     nonneg(f"{where}.lead_s", c.lead_s)
     if not isinstance(c.compensate_latency, bool):
         bad(f"{where}.compensate_latency", c.compensate_latency, "true | false")
-    if control_period_s is not None:
-        validate_tracker_config(c.tracker, f"{where}.tracker", control_period_s)
+    if c.tracker is None:
+        raise ScenarioError(
+            f"{where}.tracker: not stated; allowed: the tracker the oracle assumes, stating "
+            "latency_s, position_noise_m, velocity_noise_m_s and frame_period_s (there is no "
+            "default tracker; a perfect one is all of them 0)")
+    validate_tracker_config(c.tracker, f"{where}.tracker", control_period_s, reads_velocity=True)
 
 
 def oracle_velocity(x_m, v_m, x_rcm, lead: float, K_p: float):

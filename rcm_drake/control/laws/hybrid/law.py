@@ -35,6 +35,7 @@ whatever K_hat (docs/hybrid.md).
 
 import math
 from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
@@ -53,7 +54,7 @@ from rcm_drake.control.laws.interface import (
     declare_settings,
     load_law_settings,
 )
-from rcm_drake.core.checks import bad, nonneg, positive
+from rcm_drake.core.checks import ScenarioError, bad, nonneg, positive
 from rcm_drake.plant.station import port_geometry
 from rcm_drake.sensing.trocar_tracker import TrackerConfig, validate_tracker_config
 
@@ -65,7 +66,8 @@ __all__ = ["HybridConfig", "validate_hybrid_config", "hybrid_velocity", "HybridL
 class HybridConfig:
     """The hybrid law's settings (``law_settings`` of ``controller: hybrid``): its gains
     (the admittance gain is the paper's ``gains.K_adm``), its observer and the trocar
-    tracker the observer fuses when ``observer.tracker_fusion`` asks for one."""
+    tracker the observer fuses when ``observer.tracker_fusion`` asks for one (no
+    default: ``tracker`` must then be stated, with its latency, noise and frame period)."""
 
     K_p: float = 50.0  # 1/s, lateral correction toward the trocar estimate
     K_axial: float = 5.0  # 1/s, axial correction (the RCM point along the shaft)
@@ -73,7 +75,7 @@ class HybridConfig:
     confidence_std_m: float = 2.0e-4  # m, s of the weights w, w_ax
     axial: bool = True  # the axial term on/off
     observer: ObserverConfig = field(default_factory=ObserverConfig)
-    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    tracker: Optional[TrackerConfig] = None
 
 
 def validate_hybrid_config(c: HybridConfig, where: str, control_period_s: float | None = None) -> None:
@@ -86,7 +88,13 @@ def validate_hybrid_config(c: HybridConfig, where: str, control_period_s: float 
     if not isinstance(c.axial, bool):
         bad(f"{where}.axial", c.axial, "true | false")
     validate_observer_config(c.observer, f"{where}.observer")
-    if control_period_s is not None:
+    if c.observer.tracker_fusion != "none" and c.tracker is None:
+        raise ScenarioError(
+            f"{where}.tracker: not stated, and {where}.observer.tracker_fusion = "
+            f"{c.observer.tracker_fusion!r} fuses a tracker; allowed: a tracker block stating "
+            "latency_s, position_noise_m and frame_period_s (there is no default tracker), "
+            "or observer.tracker_fusion: none")
+    if c.tracker is not None:
         validate_tracker_config(c.tracker, f"{where}.tracker", control_period_s)
 
 
@@ -199,8 +207,9 @@ def _validate(settings: HybridConfig, where: str, scenario) -> None:
 @declare_settings(HybridConfig, _validate)
 def make_hybrid_law(scenario, station) -> HybridRcmLaw:
     """Registry entry ``hybrid``: observer (``law_settings.observer``, starting at the
-    trocar's registered position; fusing ``law_settings.tracker`` when
-    ``observer.tracker_fusion`` asks) + hybrid law (``law_settings``, ``gains.K_adm``)."""
+    trocar's registered position; fusing ``law_settings.tracker``, which must then be
+    stated, when ``observer.tracker_fusion`` asks) + hybrid law (``law_settings``,
+    ``gains.K_adm``)."""
     p_WT, n_W, _, _ = port_geometry(station.config)
     config = load_law_settings(HybridConfig, scenario)
     cutoff = scenario.filter.cutoff_hz

@@ -118,9 +118,9 @@ from rcm_drake.control.laws.hybrid.wall_identification import (
     sos_step,
 )
 from rcm_drake.control.laws.interface import declare_law_inputs
-from rcm_drake.core.checks import bad, in_range, nonneg, one_of, positive
+from rcm_drake.core.checks import ScenarioError, bad, in_range, nonneg, one_of, positive
 from rcm_drake.sensing.sensor_model import lowpass_alpha
-from rcm_drake.sensing.trocar_tracker import TrackerConfig, frame_steps
+from rcm_drake.sensing.trocar_tracker import frame_steps, validate_tracker_config
 
 __all__ = ["ObserverConfig", "validate_observer_config", "TrocarObserver", "OBSERVER_STATUS_NAMES",
            "tracker_frame", "TRACKER_FUSION"]
@@ -131,9 +131,15 @@ class ObserverConfig:
     """Trocar and wall observer (:class:`TrocarObserver`); defaults for an ATI Gamma at
     1 x its noise on the iiwa set-up (assumptions, see docs/hybrid.md)."""
 
-    #: The wall stiffness/damping the observer starts from (a guess; N/m, N s/m).
-    K_env_initial: float = 500.0
-    B_env_initial: float = 5.0
+    #: The wall stiffness/damping the observer starts from (a guess; N/m, N s/m), until
+    #: the wall identification has its own estimate. Assumed, generic: no per-trocar
+    #: stiffness is published (../shared/reference/literature.md: sweep 250-1000 N/m), so
+    #: the guess is that range's arithmetic middle, 625 N/m (at most a factor 2.5 from any
+    #: wall of it; its geometric middle, 500 N/m, is the wall the scenarios assume, which a
+    #: first guess must not be); the damping keeps the scenarios' assumed B/K = 0.01 s.
+    #: Deliberately no scenario's true wall (tests/test_scenario.py checks diagrams/).
+    K_env_initial: float = 625.0
+    B_env_initial: float = 6.25
     #: Per-axis standard deviation of the lateral RCM force estimate per sample (N).
     force_noise_N: float = 0.0125
     #: Measurement noise factor in case 2 (the separated port force is less certain).
@@ -299,8 +305,14 @@ class TrocarObserver(LeafSystem):
         # the tracker fused along the shaft: its latency, frame steps and variance
         self.reads_tracker = c.tracker_fusion != "none"
         #: the tracker's settings (its latency, frame period, noise), when fused
-        self.tracker = tracker if tracker is not None else TrackerConfig()
+        self.tracker = tracker
         if self.reads_tracker:
+            if tracker is None:
+                raise ScenarioError(
+                    f"law_settings.tracker: not stated, and law_settings.observer.tracker_fusion "
+                    f"= {c.tracker_fusion!r} fuses a tracker; allowed: a tracker stating its "
+                    "latency_s, position_noise_m and frame_period_s (there is no default tracker)")
+            validate_tracker_config(tracker, "law_settings.tracker", T)
             tracker = self.tracker
             self._trk_latency = float(tracker.latency_s)
             self._trk_steps = frame_steps(tracker, T)
