@@ -1,7 +1,7 @@
-"""What the controller reads: ``ideal`` (the plant's true joint state and
-accelerations, today's paper-faithful wiring) or ``measured`` (what a driver and
-an F/T sensor give: quantised joint positions, the driver's filtered velocity
-estimate, the F/T reading). In ``measured`` the joint accelerations that the
+"""What the controller reads: ``measured`` (the default: what a driver and an F/T
+sensor give: quantised joint positions, the driver's filtered velocity estimate, the
+F/T reading) or ``ideal`` (an explicit choice for the paper-faithful check: the
+plant's true joint state and accelerations). In ``measured`` the joint accelerations that the
 payload's inertial compensation needs are derived on the control side
 (``acceleration``), from what the controller knows:
 
@@ -61,14 +61,15 @@ ACCELERATION_METHODS = ("servo", "command", "velocity")
 
 @dataclass
 class ControllerInputsConfig:
-    """``mode``: ideal | measured (see the module docstring).
+    """``mode``: measured (the default) | ideal (the plant's true joint state and
+    accelerations: an explicit choice, see the module docstring).
     ``position_resolution_rad``: encoder resolution of the measured positions (0: exact).
     ``velocity_cutoff_hz``: the driver's velocity filter (40 Hz in drake-iiwa-driver).
     ``acceleration``: servo | command | velocity, how the controller derives accelerations.
     ``servo_model_scale``: factor on the servo model's kp and kd (1: the nominal servo).
     ``acceleration_cutoff_hz``: low-pass of the ``velocity`` method's difference."""
 
-    mode: str = "ideal"
+    mode: str = "measured"
     position_resolution_rad: float = DEFAULT_POSITION_RESOLUTION_RAD
     velocity_cutoff_hz: float = 40.0
     acceleration: str = "servo"

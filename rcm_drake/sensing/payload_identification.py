@@ -48,14 +48,16 @@ MAX_POSES = 12
 
 @dataclass
 class PayloadConfig:
-    """``source``: model (the estimator uses the model's payload and the
-    start-up tare, today's behaviour) | identified (identification runs before
-    the loop; the estimator uses the identified mass, centre of mass and bias).
+    """``source``: identified (the default: identification runs before the loop;
+    the estimator uses the identified mass, centre of mass and bias, and the model's
+    rotational inertia, whose effect is below the hybrid law's force level:
+    docs/hybrid.md) | model (an explicit choice: the estimator uses the simulated
+    payload exactly and the start-up tare).
     ``n_poses`` (4..12), ``samples_per_pose`` readings averaged at each pose
     (one per control period), ``seed_offset``: the identification's noise seed
     is ``sensor.seed + seed_offset``."""
 
-    source: str = "model"
+    source: str = "identified"
     n_poses: int = 12
     samples_per_pose: int = 200
     seed_offset: int = 2
