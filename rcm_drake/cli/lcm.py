@@ -57,10 +57,6 @@ def control_command(args) -> int:
     controller = LcmController(s, bus)
     print(f"rcm-drake control: {s.controller} on {args.lcm}, paced by {s.lcm.channels.status}; Ctrl-C stops",
           file=sys.stderr)
-    if s.controller_inputs.mode == "ideal":
-        print(f"rcm-drake control: controller_inputs: ideal reads the true accelerations from "
-              f"{s.lcm.channels.truth} (the simulated driver's); on a robot use "
-              "--set controller_inputs.mode=measured", file=sys.stderr)
     try:
         code = run_control_loop(controller, bus, duration_s=args.duration)
     except ControllerStartError as e:

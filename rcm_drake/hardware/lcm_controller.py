@@ -8,8 +8,11 @@ Diagram; only the adapters differ:
   ``IiwaStatusReceiver`` -> [position_measured; velocity_estimated] ->
   ``robot_state``; the F/T channel -> ``LcmSubscriberSystem`` -> :class:`FtReceiver`
   -> ``ft_wrench_S`` and ``sensor_status`` (to the supervisor); the accelerations
-  derived on the control side (``controller_inputs: measured``) or, in
-  ``ideal``, the simulated driver's true accelerations from its truth channel;
+  derived on the control side (``controller_inputs: measured``, the default) or,
+  in ``ideal`` (an explicit choice, with a warning line when built), the simulated
+  driver's true accelerations from its truth channel (``lcm.channels.truth``), which
+  a real driver does not send: without a message on it the controller refuses to
+  start (one ScenarioError) rather than hold forever;
   the tip path from the scenario (C++ ``TrajectorySource``);
 * out: ``robot_desired_state``'s positions -> Drake's ``IiwaCommandSender``
   (position mode) -> ``LcmPublisherSystem`` (C++ serializer, forced publish) on
@@ -33,6 +36,7 @@ is recorded. The C++ subscriber keeps only the latest message, so the
 controller steps only when the latest status received is usable.
 """
 import math
+import sys
 
 import numpy as np
 from drake import lcmt_drake_signal, lcmt_force_torque, lcmt_iiwa_command, lcmt_iiwa_status
@@ -75,13 +79,26 @@ class ControllerStartError(RuntimeError):
     """The controller cannot start (e.g. the robot is not at the start pose)."""
 
 
+#: In ``ideal``, the first usable statuses the controller waits for a message on the
+#: truth channel before it refuses to start (the channel's message of a status may
+#: arrive just after it).
+TRUTH_WAIT_STATUSES = 10
+
+
+def _warn(text: str) -> None:
+    print(text, file=sys.stderr)
+
+
 class LcmController:
     """The controller over LCM (see the module docstring). Call :meth:`poll`
     after pumping ``bus``: it steps (and publishes) when a new usable status
     arrived. ``events``: {t, event, reason}; ``counts``: message counters.
-    With ``log`` the controller's signals are logged (``signals()``)."""
+    With ``log`` the controller's signals are logged (``signals()``).
+    ``truth_channel``: the ground-truth channel it reads (ideal only, else None);
+    ``warn(text)`` is told so once, when it is built (default: a line on stderr)."""
 
-    def __init__(self, scenario, bus, log: bool = False, station: RcmStation | None = None):
+    def __init__(self, scenario, bus, log: bool = False, station: RcmStation | None = None,
+                 warn=_warn):
         s = self.scenario = scenario
         cfg = self.config = scenario.lcm
         ch = cfg.channels
@@ -157,6 +174,10 @@ class LcmController:
                 command_position_source=in_force.p_output, connect=False)
             accel_out = accel.get_output_port()
         else:  # ideal: the simulated driver's true accelerations (its truth channel)
+            warn(f"rcm-drake: warning: controller_inputs.mode = ideal: the controller reads the "
+                 f"simulated driver's ground truth on {ch.truth} (the plant's true accelerations) "
+                 "and the exact joint state in its status; a real driver sends neither (on a robot: "
+                 "controller_inputs.mode = measured)")
             truth_sub = builder.AddNamedSystem("truth_subscriber", LcmSubscriberSystem.Make(
                 ch.truth, lcmt_drake_signal, bus))
             truth = builder.AddNamedSystem(
@@ -233,6 +254,28 @@ class LcmController:
         self._holding = None
         self._subscription = bus.Subscribe(ch.status, self._on_status)
         self._free_runs = 0
+        #: the ground-truth channel read (ideal), and whether a message came on it
+        self.truth_channel = None if measured else ch.truth
+        self._truth_seen, self._truth_waits = False, 0
+        if self.truth_channel is not None:
+            self._truth_subscription = bus.Subscribe(ch.truth, self._on_truth)
+
+    def _on_truth(self, data):
+        self._truth_seen = True
+
+    def _check_truth(self) -> bool:
+        """In ideal: True once a message came on the truth channel; False while the
+        first statuses wait for one; then one ScenarioError (a real driver sends none)."""
+        if self.truth_channel is None or self._truth_seen:
+            return True
+        self._truth_waits += 1
+        if self._truth_waits < TRUTH_WAIT_STATUSES:
+            return False
+        raise ScenarioError(
+            f"controller_inputs.mode = 'ideal' reads the simulated driver's ground truth on "
+            f"{self.truth_channel}, and no message came on it in {self._truth_waits} statuses "
+            "(a real driver sends none); allowed with this driver: controller_inputs.mode = "
+            "measured")
 
     # -- status handling -------------------------------------------------------
     def _on_status(self, data):
@@ -313,6 +356,8 @@ class LcmController:
             self._event(f"lcm_hold_{self._holding} off", "usable statuses again")
             self._holding = None
         if not self.started:
+            if not self._check_truth():
+                return False
             self._start(latest)
             k = 0
         else:

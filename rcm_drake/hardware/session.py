@@ -29,6 +29,7 @@ from rcm_drake.outputs.report import write_run_report
 from rcm_drake.outputs.run_folder import RunResult, events
 from rcm_drake.plant.robots import robot_label
 from rcm_drake.scenario import dump_scenario
+from rcm_drake.sim.provenance import controller_inputs_record
 from rcm_drake.sim.signals import assemble_signals
 
 __all__ = ["lcm_scenario", "LcmSession", "run_via_lcm", "run_driver_loop", "run_control_loop"]
@@ -133,6 +134,9 @@ def run_via_lcm(scenario, out_dir=None, progress: bool = False, figures: bool = 
     metrics["events"] = sorted(events(s, signals) + session.driver.events + session.controller.events,
                                key=lambda e: e["t"])
     metrics["lcm"] = session.lcm_report()
+    metrics["inputs"] = controller_inputs_record(
+        s, session.controller.controller.blocks.get("rcm_law"),
+        truth_channel=session.controller.truth_channel)
     result = RunResult(scenario=s, signals=signals, metrics=metrics, loop=session)
     if out_dir is not None:
         (out_dir / "scenario.yaml").write_text(dump_scenario(s))

@@ -179,10 +179,53 @@ SCALAR_METRICS = {
 }
 #: Mappings of single numbers: key -> (what, unit).
 GROUP_METRICS = {
+    "inputs": ("what the controller had (measured, or the ideal choices listed)", ""),
     "eta": ("eta: the RCM point's place along the shaft (0 at x_ee, 1 at x_ins)", "-"),
     "contact": ("scripted tip contact", ""),
 }
 SKIP_METRICS = {"events", "t_start_s", "t_end_s", "non_finite_signals"}
+
+
+ACCELERATION_WORDS = {
+    "servo": "derived from the controller's own commands through a model of the joint servo",
+    "command": "the command's own acceleration",
+    "velocity": "a filtered difference of the measured velocity",
+    "true": "the plant's true accelerations",
+}
+
+
+def describe_inputs(record: dict | None) -> str | None:
+    """The controller's inputs (metrics.json ``inputs``) as one sentence."""
+    if not record:
+        return None
+    if record.get("mode") == "measured":
+        joints = ("measured joint signals (quantised positions, the driver's filtered "
+                  "velocity), accelerations " + ACCELERATION_WORDS.get(record.get("acceleration"),
+                                                                    str(record.get("acceleration"))))
+    else:
+        joints = "the plant's TRUE joint state and accelerations (controller_inputs.mode: ideal"
+        joints += f", over LCM from {record['truth_channel']})" if record.get("truth_channel") else ")"
+    payload = ("the payload identified from static poses" if record.get("payload") == "identified"
+               else "the simulated payload exactly (payload.source: model)")
+    ft = "the F/T sensor model's readings" if record.get("ft_sensor") == "model" else "noise-free F/T readings"
+    text = f"Controller inputs: {joints}; {ft}; {payload}"
+    tracker = record.get("tracker")
+    if tracker:
+        text += ("; a trocar tracker with latency {} s, position noise {} m per frame, frame "
+                 "period {} s{}").format(_num(tracker.get("latency_s")), _num(tracker.get("position_noise_m")),
+                                         _num(tracker.get("frame_period_s")),
+                                         " (perfect)" if tracker.get("perfect") else "")
+    return text + "."
+
+
+def inputs_badge(record: dict | None) -> str:
+    """The badge of a run that used anything ideal or an oracle (empty otherwise)."""
+    if not record or not record.get("ideal"):
+        return ""
+    items = "".join(f"<li>{html.escape(x)}</li>" for x in record["ideal"])
+    return ('<div class="badge-ideal" id="ideal-inputs"><strong>Ideal or oracle inputs</strong>: '
+            "this run's controller had more than a real robot and sensor give:"
+            f"<ul>{items}</ul></div>")
 
 
 def unit_of(key: str) -> str:
@@ -298,6 +341,8 @@ figure { margin: 10px 0 18px; } figure img { max-width: 100%; border: 1px solid 
 .glance .u { font-size: 13px; font-weight: 400; color: #555; } .glance .k { font-size: 12.5px; color: #555; }
 .figures { display: grid; grid-template-columns: repeat(auto-fill, minmax(480px, 1fr)); gap: 14px; }
 .figures figure { margin: 0; }
+.badge-ideal { background: #fff4e5; border: 2px solid #c25e00; border-radius: 8px; color: #6b3400;
+  padding: 6px 12px; margin: 8px 0; } .badge-ideal ul { margin: 4px 0 0; }
 ul.scenario li { margin: 3px 0; }
 img.diagram { width: 100%; max-height: 640px; object-fit: contain; }
 .ok { color: #17703a; } .failed, .unstable { color: #b3261e; font-weight: 600; }
@@ -364,11 +409,15 @@ def write_run_report(out_dir: Path, scenario: Scenario, metrics: dict | None = N
         parts.append('<p class="note">No replay in this run (output.replay: false or '
                      "--no-replay).</p>")
 
+    parts.append(inputs_badge(metrics.get("inputs")))
     parts.append(at_a_glance(metrics))
     parts.append("<h2>Scenario</h2>")
+    sentences = describe_scenario(scenario)
+    inputs = describe_inputs(metrics.get("inputs"))
+    if inputs:
+        sentences.append(inputs)
     parts.append('<ul class="scenario">' + "".join(
-        f"<li>{html.escape(sentence)}</li>" for sentence in describe_scenario(scenario))
-        + "</ul>")
+        f"<li>{html.escape(sentence)}</li>" for sentence in sentences) + "</ul>")
     parts.append('<p class="note">Reproduce: <code>rcm-drake run scenario.yaml --out DIR'
                  "</code> (the scenario as resolved, every default written out).</p>")
 

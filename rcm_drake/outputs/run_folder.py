@@ -21,6 +21,7 @@ from rcm_drake.plant.robots import robot_label
 from rcm_drake.scenario import Scenario, dump_scenario
 from rcm_drake.sensing.sensor_model import SENSOR_STATUS_NAMES
 from rcm_drake.sim.closed_loop import ClosedLoop, build_closed_loop
+from rcm_drake.sim.provenance import controller_inputs_record, ground_truth_reads
 from rcm_drake.sim.signals import collect_signals, shaft_kinematics  # noqa: F401 (re-exported)
 
 
@@ -89,6 +90,8 @@ def run_scenario(scenario: Scenario, out_dir: Path | None = None, progress: bool
     signals = collect_signals(loop, context)
     metrics = compute_metrics(signals, sim_s=scenario.duration_s, wall_s=wall)
     metrics["events"] = events(scenario, signals)
+    metrics["inputs"] = controller_inputs_record(
+        scenario, loop.blocks.get("rcm_law"), truth_reads=ground_truth_reads(loop.diagram, loop.station))
     result = RunResult(scenario=scenario, signals=signals, metrics=metrics, loop=loop)
     if out_dir is not None:
         out_dir = Path(out_dir)
