@@ -256,9 +256,9 @@ def K_env_relative_error(signals) -> np.ndarray:
 
 def _K_env_metrics(sig, steady, within: float = 0.1, allowance_s: float = 5.0):
     """The stiffness estimate's figures, from the logged estimate and the logged truth:
-    ``at_10s`` (relative error 10 s into the run), ``steady_max`` (the largest relative
-    error over the steady window, leaving out ``allowance_s`` after each change of the
-    true K_env), ``changes`` (per change: its time and ``settle_s``, the time after it
+    ``steady_max`` (the reported figure: the worst relative error over the whole steady
+    window, leaving out ``allowance_s`` after each change of the true K_env; not one
+    sample), ``changes`` (per change: its time and ``settle_s``, the time after it
     from which the error stays below ``within`` until the next change or the end;
     None if it never does), ``final`` (relative error at the end)."""
     t = _f(sig["t"]).ravel()
@@ -279,9 +279,7 @@ def _K_env_metrics(sig, steady, within: float = 0.1, allowance_s: float = 5.0):
         else:
             settle = None
         changes.append({"at_s": float(t[i]), "settle_s": settle})
-    i10 = int(np.searchsorted(t, 10.0))
     return {
-        "at_10s": float(err[i10]) if i10 < t.size else None,
         "steady_max": float(np.max(err[keep])) if np.any(keep) else None,
         "final": float(err[-1]),
         "within": within,

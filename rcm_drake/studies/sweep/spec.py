@@ -7,7 +7,7 @@ A sweep file names a base scenario and what to vary::
     set: {duration_s: 6}                 # overrides for every run (as --set)
     grid:                                # full factorial, any dotted scenario key
       gains.K_adm: [0.05, 0.1, 0.2]
-      controller: "*"                    # "*": every entry of the law REGISTRY
+      controller: "*"                    # "*": every law of the REGISTRY that needs no settings
     zip:                                 # keys varied together (equal lengths)
       environment.K_env: [[250, 250, 250], [1000, 1000, 1000]]
     random: {n: 20, seed: 1, keys: {trocar_motion.amplitude_m: {uniform: [0.005, 0.015]}}}
@@ -28,9 +28,10 @@ from pathlib import Path
 from pydrake.common.yaml import yaml_dump, yaml_load_data, yaml_load_typed
 
 from rcm_drake.control.laws import REGISTRY
+from rcm_drake.control.laws.registry import settings_schema
 from rcm_drake.core.checks import ScenarioError
 from rcm_drake.plant.robots import ROBOTS
-from rcm_drake.scenario import DIAGRAMS_DIR, list_scenarios
+from rcm_drake.scenario import DIAGRAMS_DIR, Scenario, list_scenarios
 
 __all__ = [
     "SweepError",
@@ -153,10 +154,25 @@ def canonical(value):
                      "allowed: YAML numbers, strings, booleans, lists and mappings")
 
 
+def _runs_on_its_defaults(factory) -> bool:
+    """Whether a law runs with no ``law_settings`` of its own (the oracle does not: it
+    must state the tracker it assumes)."""
+    schema = settings_schema(factory)
+    validate = getattr(factory, "validate_settings", None)
+    if schema is None or validate is None:
+        return True
+    try:
+        validate(schema(), "law_settings", Scenario())
+    except ScenarioError:
+        return False
+    return True
+
+
 def _every_value(key: str) -> list | None:
-    """What ``"*"`` stands for in a grid: every allowed value of ``key``."""
+    """What ``"*"`` stands for in a grid: every allowed value of ``key`` (for
+    ``controller``: every law of the REGISTRY that runs on its default settings)."""
     if key == "controller":
-        return list(REGISTRY)
+        return [name for name, factory in REGISTRY.items() if _runs_on_its_defaults(factory)]
     if key == "robot":
         return list(ROBOTS)
     return None
