@@ -85,9 +85,11 @@ def test_tip_follows_its_path_while_the_port_moves(name):
 
 
 def test_convergence_after_a_trocar_step():
+    """The paper's convergence figure on measured inputs (the default)."""
     r = run("convergence_iiwa")
     m = r.metrics
     assert_finite(r)
+    assert m["inputs"]["mode"] == "measured"
     s = r.signals
     t = s["t"]
     start = r.scenario.trocar_motion.start_s
@@ -95,14 +97,26 @@ def test_convergence_after_a_trocar_step():
     assert f[t > start].max() > 1.0  # the step loads the port ...
     final = t > t[-1] - 0.2
     assert f[final].max() < 0.01 * f[t > start].max()  # ... and the force converges
-    # Wherever the port force says where it acts (lateral force above the
-    # estimator's threshold), gamma_hat sits at eta: one force, at the RCM.
-    informative = (t > start) & (s["lateral_force"] > r.scenario.estimator.min_lateral_force_N)
-    assert informative.sum() > 10
-    assert np.abs(s["gamma_hat"][informative] - s["eta"][informative]).max() < 0.02
     assert np.linalg.norm(s["x_ins_W"][final] - s["x_ins_desired_W"][final], axis=1).max() < 1e-4
     assert np.linalg.norm(s["v_ins_W"][final] - s["v_ins_desired_W"][final], axis=1).max() < 1e-3
     assert m["rcm_error_mm"]["steady_max"] < 0.05
+
+
+def test_gamma_hat_sits_at_eta_after_a_trocar_step():
+    """The paper's case criterion against ground truth: wherever the port force says
+    where it acts (lateral force above the estimator's threshold), gamma_hat sits at
+    eta: one force, at the RCM. controller_inputs.mode=ideal explicitly: the equation
+    holds to 0.02 with the true joint state and accelerations (0.002 here); on the
+    measured inputs the servo model's accelerations in the step's 10 ms rise put
+    gamma_hat up to 0.098 off eta for the first 50 ms (0.018 after), a finding of
+    issue 18 (docs/lcm.md)."""
+    r = run("convergence_iiwa", "controller_inputs.mode=ideal")
+    s = r.signals
+    t = s["t"]
+    informative = ((t > r.scenario.trocar_motion.start_s)
+                   & (s["lateral_force"] > r.scenario.estimator.min_lateral_force_N))
+    assert informative.sum() > 10
+    assert np.abs(s["gamma_hat"][informative] - s["eta"][informative]).max() < 0.02
 
 
 def test_virtual_arm_follows_the_patients_push_and_stays_in_the_port():

@@ -77,12 +77,19 @@ def test_gamma_level_noise_keeps_breathing_accurate():
 
 
 def test_tare_removes_a_sensor_bias():
+    """The start-up tare belongs to the model's payload (payload.source=model, stated):
+    with the identified payload (the default) the identification's bias is the tare."""
     bias = "sensor.bias=[0.02, -0.01, 0.0, 0.8, -0.5, 1.2]"
-    tared = run("breathing_iiwa_noisy", "duration_s=4", bias)
-    untared = run("breathing_iiwa_noisy", "duration_s=4", bias, "estimator.tare_s=0")
+    model = "payload.source=model"
+    tared = run("breathing_iiwa_noisy", "duration_s=4", bias, model)
+    untared = run("breathing_iiwa_noisy", "duration_s=4", bias, model, "estimator.tare_s=0")
     # Untared, the 1 N lateral bias looks like a port force the RCM follows.
     assert untared.metrics["rcm_error_mm"]["steady_max"] > 1.5
     assert tared.metrics["rcm_error_mm"]["steady_max"] <= 1.0
+    # the identified payload (the default) removes the bias without a tare
+    identified = run("breathing_iiwa_noisy", "duration_s=4", bias, "estimator.tare_s=0")
+    assert identified.metrics["inputs"]["payload"] == "identified"
+    assert identified.metrics["rcm_error_mm"]["steady_max"] <= 1.0
 
 
 @pytest.mark.xdist_group("fault_sensor_dropout")

@@ -1,6 +1,9 @@
 """controller: hybrid and controller: oracle: each law's block against its equations for
 fixed inputs, then issue 10's targets on shortened closed-loop runs (real physics, the
-real sensor model at ATI Gamma noise with its tare)."""
+real sensor model at ATI Gamma noise with its tare, measured controller inputs and the
+identified payload: the defaults)."""
+import json
+
 import numpy as np
 import pytest
 
@@ -12,8 +15,11 @@ from rcm_drake.control.laws.hybrid.law import HybridConfig, HybridLaw, hybrid_ve
 from rcm_drake.control.laws.hybrid.observer import OBSERVER_STATUS_NAMES
 from rcm_drake.control.laws.interface import LAW_INPUTS
 from rcm_drake.control.laws.oracle import OracleConfig, OracleLaw
+from rcm_drake.core.checks import ScenarioError
 from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
+from rcm_drake.sensing.trocar_tracker import TrackerConfig
+from rcm_drake.studies.compare_laws import PERFECT_TRACKER, guess_overrides
 
 SINE = DIAGRAMS_DIR / "compare_sine.yaml"
 RNG = np.random.default_rng(0)
@@ -80,12 +86,42 @@ def test_an_unsure_observer_gives_the_papers_law_and_bad_input_gives_zero():
         _eval(law, {**INPUTS, **bad, "trocar_position_variance": np.array([1e-12, 1e-12])}), 0.0)
 
 
+#: The tracker the oracle rows state (there is no default tracker).
+PERFECT = TrackerConfig(latency_s=0.0, position_noise_m=0.0, velocity_noise_m_s=0.0, frame_period_s=0.0)
+ORACLE = [f"law_settings={json.dumps({'tracker': PERFECT_TRACKER})}"]
+
+
+def _tracker(**stated) -> list:
+    """``law_settings.tracker`` overrides: a perfect tracker but for ``stated``."""
+    return [f"law_settings.tracker.{k}={stated.get(k, v)}" for k, v in PERFECT_TRACKER.items()] + [
+        f"law_settings.tracker.{k}={v}" for k, v in stated.items() if k not in PERFECT_TRACKER]
+
+
 def test_oracle_block_gives_its_equation():
-    law = OracleLaw(OracleConfig(K_p=40.0), lead_s=0.01)
+    law = OracleLaw(OracleConfig(K_p=40.0, tracker=PERFECT), lead_s=0.01)
     v = _eval(law, INPUTS)
     x_m, v_m = INPUTS["x_trocar_measured_W"], INPUTS["v_trocar_measured_W"]
     np.testing.assert_allclose(v, v_m + 40.0 * (x_m + 0.01 * v_m - INPUTS["x_rcm_W"]), rtol=1e-12)
-    assert law.tracker_config == OracleConfig().tracker  # the closed loop adds a tracker for it
+    assert law.tracker_config is law.config.tracker  # the closed loop adds a tracker for it
+
+
+def test_no_perfect_tracker_by_default():
+    """The oracle and a hybrid observer that fuses a tracker need it stated (latency,
+    noise, frame period): one ScenarioError naming law_settings.tracker."""
+    with pytest.raises(ScenarioError, match=r"law_settings.tracker: not stated"):
+        OracleLaw(OracleConfig(), lead_s=0.0)
+    with pytest.raises(ScenarioError, match=r"law_settings.tracker: not stated"):
+        load_scenario(SINE, ["controller=oracle"])
+    with pytest.raises(ScenarioError, match=r"law_settings.tracker: not stated.*tracker_fusion"):
+        load_scenario(SINE, ["law_settings.observer.tracker_fusion=axial"])
+    with pytest.raises(ScenarioError, match=r"law_settings.tracker.position_noise_m: not stated"):
+        load_scenario(SINE, ["law_settings.observer.tracker_fusion=axial",
+                             "law_settings.tracker.latency_s=0.01", "law_settings.tracker.frame_period_s=0.004"])
+    with pytest.raises(ScenarioError, match=r"law_settings.tracker.velocity_noise_m_s: not stated"):
+        load_scenario(SINE, ["controller=oracle", "law_settings.tracker.latency_s=0.0",
+                             "law_settings.tracker.frame_period_s=0.0",
+                             "law_settings.tracker.position_noise_m=0.0"])
+    assert HybridConfig().tracker is None and OracleConfig().tracker is None
 
 
 def test_the_laws_have_the_interface():
@@ -93,8 +129,8 @@ def test_the_laws_have_the_interface():
     from rcm_drake.plant.station import RcmStation
     from rcm_drake.scenario import station_config
     station = RcmStation(station_config(s))
-    for name in ("hybrid", "oracle"):
-        law = REGISTRY[name](s, station)
+    for name, scenario in (("hybrid", s), ("oracle", load_scenario(SINE, ["controller=oracle", *ORACLE]))):
+        law = REGISTRY[name](scenario, station)
         for port in LAW_INPUTS:
             assert law.GetInputPort(port).size() == LAW_INPUTS[port][0], (name, port)
         assert law.GetOutputPort("v_rcm_cmd_W").size() == 3
@@ -150,9 +186,11 @@ def test_hybrid_at_3x_noise_no_worse_than_the_paper_at_1x(paper_1x):
 
 
 @SHARES_PAPER_1X
-@pytest.mark.parametrize("guess", [250.0, 1000.0])
-def test_stiffness_guessed_wrong_by_two_never_worse_than_the_paper(guess, paper_1x):
-    _, h, _ = _run("hybrid", duration=2.5, extra=[f"law_settings.observer.K_env_initial={guess}"])
+@pytest.mark.parametrize("factor", [0.5, 2.0])
+def test_stiffness_guessed_wrong_by_two_never_worse_than_the_paper(factor, paper_1x):
+    """The comparison's protocol: the observer's first guess of the wall, stiffness and
+    damping alike, at half and at twice the truth (compare_laws.GUESSES)."""
+    _, h, _ = _run("hybrid", duration=2.5, extra=guess_overrides("compare_sine", factor))
     _, p, _ = paper_1x
     assert h["rcm_error_mm"]["steady_max"] <= p["rcm_error_mm"]["steady_max"]
     assert h["lateral_port_force_N"]["steady_max"] <= p["lateral_port_force_N"]["steady_max"]
@@ -168,7 +206,7 @@ def test_tip_contact_is_case_2_and_does_not_move_the_rcm():
 
 
 def test_oracle_with_a_late_tracker_compensates_its_latency():
-    tracker = ["law_settings.tracker.latency_s=0.01"]
+    tracker = _tracker(latency_s=0.01)
     _, late, _ = _run("oracle", duration=1.5, extra=tracker + ["law_settings.compensate_latency=false"])
     _, comp, _ = _run("oracle", duration=1.5, extra=tracker)
     # uncompensated: ~ v_trocar * latency (15.7 mm/s * 10 ms = 0.16 mm) at the peak speed
@@ -178,10 +216,9 @@ def test_oracle_with_a_late_tracker_compensates_its_latency():
 
 
 def test_tracker_noise_is_seeded():
-    noisy = ["law_settings.tracker.position_noise_m=0.0001"]
-    a, _, _ = _run("oracle", duration=0.3, extra=noisy + ["law_settings.tracker.seed=5"])
-    b, _, _ = _run("oracle", duration=0.3, extra=noisy + ["law_settings.tracker.seed=5"])
-    c, _, _ = _run("oracle", duration=0.3, extra=noisy + ["law_settings.tracker.seed=6"])
+    a, _, _ = _run("oracle", duration=0.3, extra=_tracker(position_noise_m=0.0001, seed=5))
+    b, _, _ = _run("oracle", duration=0.3, extra=_tracker(position_noise_m=0.0001, seed=5))
+    c, _, _ = _run("oracle", duration=0.3, extra=_tracker(position_noise_m=0.0001, seed=6))
     np.testing.assert_array_equal(a["x_trocar_measured_W"], b["x_trocar_measured_W"])
     d = a["x_trocar_measured_W"] - a["x_trocar_W"]
     assert 0.5e-4 < np.std(d) < 2e-4

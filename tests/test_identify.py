@@ -109,9 +109,12 @@ def test_identified_payload_reaches_the_controller(setup):
     from rcm_drake.sim.controller import make_blocks
 
     s, station = setup
+    assert s.payload.source == "identified"  # the default
     ident = load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml", overrides=NOISE + ["payload.source=identified"])
+    # the explicit choice: the simulated payload exactly
+    exact = load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml", overrides=NOISE + ["payload.source=model"])
     est = make_blocks(ident, station)["estimator"]
-    model = make_blocks(s, station)["estimator"]
+    model = make_blocks(exact, station)["estimator"]
     assert est.payload_mass != model.payload_mass  # identified, not the model's
     assert est.payload_mass == pytest.approx(model.payload_mass, rel=0.01)
     np.testing.assert_allclose(est._tare, [0.01, -0.02, 0.005, 0.3, -0.2, 0.5], atol=5e-3)

@@ -26,8 +26,8 @@ def _pair(name, *overrides):
 
 
 @pytest.mark.parametrize("name, overrides", [
-    ("breathing_iiwa", ["duration_s=2.5"]),
-    ("breathing_iiwa", ["duration_s=2.5", "controller_inputs.mode=measured"]),
+    ("breathing_iiwa", ["duration_s=2.5", "controller_inputs.mode=ideal"]),  # the truth channel's path
+    ("breathing_iiwa", ["duration_s=2.5"]),  # measured (the default)
     ("tip_contact_iiwa", ["duration_s=2.6", EARLY_TIP_FORCE]),
 ])
 def test_via_lcm_matches_the_directly_wired_loop(name, overrides):
@@ -47,9 +47,11 @@ def test_via_lcm_matches_the_directly_wired_loop(name, overrides):
 
 def test_latency_and_lost_messages_keep_the_loop_stable():
     """One status period of latency on the driver's messages, 5 % of the
-    messages of every channel lost: stable, steady RCM error <= 0.5 mm (ideal
-    inputs, the default); the messages were really delayed and lost."""
+    messages of every channel lost: stable, steady RCM error <= 0.5 mm on measured
+    inputs (the default; 0.40 mm on this 4 s run, seed 0; over 20 s and three seeds
+    0.50-0.88 mm, docs/lcm.md); the messages were really delayed and lost."""
     s = load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml", overrides=["duration_s=4", T5, *FAULTS_LATENCY_DROPS])
+    assert s.controller_inputs.mode == "measured"
     r = run_via_lcm(s, figures=False, replay=False)
     m = r.metrics
     assert m["nan_free"]
@@ -64,12 +66,14 @@ def test_latency_and_lost_messages_keep_the_loop_stable():
     assert np.all(np.isfinite(r.signals["q_cmd"]))
 
 
-def test_measured_inputs_stay_stable_with_latency_and_lost_messages():
+def test_ideal_inputs_over_the_truth_channel_stay_stable_with_latency_and_lost_messages():
+    """The same faults with controller_inputs.mode=ideal (the simulated driver's truth
+    channel, delayed and lost like the status): stable, <= 0.5 mm."""
     s = load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml",
-                      overrides=["duration_s=4", T5, "controller_inputs.mode=measured", *FAULTS_LATENCY_DROPS])
+                      overrides=["duration_s=4", T5, "controller_inputs.mode=ideal", *FAULTS_LATENCY_DROPS])
     m = run_via_lcm(s, figures=False, replay=False).metrics
-    assert m["nan_free"]
-    assert m["rcm_error_mm"]["steady_max"] < 1.0  # stable, bounded (the 0.5 mm target is missed here)
+    assert m["nan_free"] and m["inputs"]["truth_channel"] == "RCM_SIM_TRUTH"
+    assert m["rcm_error_mm"]["steady_max"] <= 0.5
 
 
 def test_cli_run_via_lcm_and_from_log_reproduce_the_run(tmp_path):
@@ -119,6 +123,8 @@ def test_oracle_over_lcm_is_one_clear_error(capsys, tmp_path):
 
     code = cli.main(["run", "diagrams/breathing_iiwa.yaml", "--via-lcm", "--out", str(tmp_path / "run"),
                      "--set", "controller=oracle", "--set", "duration_s=0.2",
+                     "--set", "law_settings.tracker={latency_s: 0.0, position_noise_m: 0.0, "
+                     "velocity_noise_m_s: 0.0, frame_period_s: 0.0}",
                      "--set", "control_period_s=0.005"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
@@ -133,6 +139,8 @@ def test_hybrid_fusing_a_tracker_over_lcm_is_one_clear_error(capsys, tmp_path):
 
     code = cli.main(["run", "diagrams/breathing_iiwa.yaml", "--via-lcm", "--out", str(tmp_path / "run"),
                      "--set", "controller=hybrid", "--set", "law_settings.observer.tracker_fusion=axial",
+                     "--set", "law_settings.tracker={latency_s: 0.01, position_noise_m: 0.00012, "
+                     "frame_period_s: 0.005}",
                      "--set", "duration_s=0.2", "--set", "control_period_s=0.005"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2

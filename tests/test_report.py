@@ -255,3 +255,40 @@ def test_a_run_folder_gets_its_report_replay_and_diagram(tmp_path):
     p = assert_links_resolve(out / "index.html")
     assert sorted(i for i in p.images if i.endswith(".png")) == sorted(
         f"{n}.png" for n in FIGURES)
+
+
+def _inputs_page(tmp_path, name, *overrides):
+    s = load_scenario(DIAGRAMS_DIR / "breathing_iiwa_noisy.yaml", ["duration_s=0.2", *overrides])
+    out = tmp_path / name
+    r = run_scenario(s, out_dir=out, figures=False, replay=False)
+    return r.metrics["inputs"], (out / "index.html").read_text(), out
+
+
+ORACLE = ("controller=oracle", "law_settings.tracker={latency_s: 0.0, position_noise_m: 0.0, "
+          "velocity_noise_m_s: 0.0, frame_period_s: 0.0}")
+
+
+def test_the_run_folder_says_which_inputs_the_controller_had(tmp_path):
+    """metrics.json ``inputs`` and index.html: a badge when anything ideal or an oracle
+    was used (ideal inputs, an oracle with its perfect tracker), none on measured inputs
+    with the paper's law and the real sensor model; the report states the inputs."""
+    import json
+
+    measured, page, out = _inputs_page(tmp_path, "measured")
+    assert measured["mode"] == "measured" and measured["payload"] == "identified"
+    assert measured["acceleration"] == "servo" and measured["ideal"] == []
+    assert not measured["ideal_or_oracle"] and measured["tracker"] is None
+    assert json.loads((out / "metrics.json").read_text())["inputs"] == measured
+    assert 'id="ideal-inputs"' not in page
+    assert "Controller inputs: measured joint signals" in page and "identified" in page
+
+    ideal, page, _ = _inputs_page(tmp_path, "ideal", "controller_inputs.mode=ideal", "payload.source=model")
+    assert ideal["ideal_or_oracle"] and ideal["acceleration"] == "true"
+    assert any("controller_inputs.mode: ideal" in x for x in ideal["ideal"])
+    assert any("payload.source: model" in x for x in ideal["ideal"])
+    assert 'id="ideal-inputs"' in page and "TRUE joint state" in page
+
+    oracle, page, _ = _inputs_page(tmp_path, "oracle", *ORACLE)
+    assert oracle["mode"] == "measured" and oracle["tracker"]["perfect"]
+    assert any("oracle" in x for x in oracle["ideal"]) and any("perfect" in x for x in oracle["ideal"])
+    assert 'id="ideal-inputs"' in page and "oracle law" in page

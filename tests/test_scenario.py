@@ -342,3 +342,32 @@ def test_laws_own_their_settings():
     # the hybrid law's settings do not follow a change of law
     assert load_scenario(DIAGRAMS_DIR / "compare_sine_tracked.yaml",
                          ["controller=adaptive"]).law_settings == {}
+
+
+def test_no_scenario_starts_its_observer_at_the_true_wall():
+    """The observer's first guess (a generic wall, ObserverConfig's defaults) is no true
+    wall of any file in diagrams/: not a scenario's K_env or B_env, nor a change of them,
+    nor a value a sweep file gives them (issue 18)."""
+    from pydrake.common.yaml import yaml_load_data
+
+    from rcm_drake.control.laws.hybrid.observer import ObserverConfig
+
+    guess = ObserverConfig()
+    walls = []  # (where, K values, B values)
+    for path in list_scenarios():
+        env = load_scenario(path).environment
+        walls.append((path.name, list(env.K_env), list(env.B_env)))
+        walls += [(f"{path.name} change", list(c.K_env), list(c.B_env)) for c in env.changes]
+    for path in sorted((DIAGRAMS_DIR / "sweeps").glob("*.yaml")):
+        data = yaml_load_data(path.read_text())
+        for section in ("set", "grid", "zip"):
+            for key, values in (data.get(section) or {}).items():
+                values = values if section != "set" else [values]
+                if key in ("environment.K_env", "environment.B_env"):
+                    for v in values:
+                        k = list(v) if key.endswith("K_env") else []
+                        walls.append((f"{path.name} {section}.{key}", k, [] if k else list(v)))
+    assert len(walls) > len(list_scenarios())
+    for where, K, B in walls:
+        assert guess.K_env_initial not in K, where
+        assert guess.B_env_initial not in B, where

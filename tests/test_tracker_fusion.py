@@ -161,7 +161,7 @@ def test_observer_fuses_the_tracker_along_the_shaft_only():
 
 def test_a_non_finite_frame_is_skipped_and_nothing_becomes_nan():
     scene = _AxialScene()
-    tracker = TrackerConfig(frame_period_s=0.004)
+    tracker = TrackerConfig(latency_s=0.0, position_noise_m=0.0, frame_period_s=0.004)
     config = ObserverConfig(tracker_fusion="axial")
     obs = TrocarObserver(config, X0, N0, T, tracker=tracker)
     context = obs.CreateDefaultContext()

@@ -118,8 +118,10 @@ class RcmForceEstimator(LeafSystem):
     (the start-up tare's result); ``gravity`` the world gravity (m/s^2) for the
     payload's weight; ``payload_mass_kg``, ``payload_com_S`` (3, in S): the payload's
     mass and centre of mass to use instead of the model's (e.g. identified,
-    rcm_drake.sensing.payload_identification; None: the model's; the rotational
-    inertia about the centre of mass stays the model's);
+    rcm_drake.sensing.payload_identification; None: the model's);
+    ``payload_inertia_cm_S`` (3 x 3, kg m^2, about the centre of mass, in S): the
+    rotational inertia to use (None: the model's; its effect on the RCM force
+    estimate: rcm_drake.studies.payload_inertia);
     ``sampled_inputs_time_step``: 0 uses ``robot_state`` as given.
     Set it to the plant's time step h when ``ft_wrench_S`` and ``robot_acceleration``
     come from a discrete MultibodyPlant's SAMPLED output ports (Drake's default):
@@ -179,6 +181,7 @@ class RcmForceEstimator(LeafSystem):
         sampled_inputs_time_step: float = 0.0,
         payload_mass_kg: float | None = None,
         payload_com_S=None,
+        payload_inertia_cm_S=None,
     ):
         super().__init__()
         self.config = config if config is not None else EstimatorConfig()
@@ -225,16 +228,27 @@ class RcmForceEstimator(LeafSystem):
         self.payload_mass = float(M_SSo_S.get_mass())
         self.p_SScm = np.array(M_SSo_S.get_com()).copy()
         I_SSo_S = M_SSo_S.CalcRotationalInertia().CopyToFullMatrix3().copy()
-        if payload_mass_kg is not None or payload_com_S is not None:
+        if payload_inertia_cm_S is not None:
+            payload_inertia_cm_S = np.asarray(payload_inertia_cm_S, dtype=float)
+            if payload_inertia_cm_S.shape != (3, 3) or not np.all(np.isfinite(payload_inertia_cm_S)):
+                raise ValueError("payload_inertia_cm_S must be None (the model's) or a finite 3 x 3 "
+                                 f"matrix, got {payload_inertia_cm_S!r}")
+        if payload_mass_kg is not None or payload_com_S is not None or payload_inertia_cm_S is not None:
             # A given payload (e.g. identified): the model's inertia about its centre
-            # of mass, moved to the given one.
+            # of mass (or the given one), moved to the given centre of mass.
             I_cm = I_SSo_S - _steiner(self.payload_mass, self.p_SScm)
+            if payload_inertia_cm_S is not None:
+                I_cm = payload_inertia_cm_S.copy()
             if payload_mass_kg is not None:
                 self.payload_mass = float(payload_mass_kg)
             if payload_com_S is not None:
                 self.p_SScm = payload_com_S.copy()
             I_SSo_S = I_cm + _steiner(self.payload_mass, self.p_SScm)
+        #: the payload's rotational inertia about its centre of mass, in S (kg m^2)
+        self.payload_inertia_cm_S = I_SSo_S - _steiner(self.payload_mass, self.p_SScm)
         self._tare = tare.copy()
+        #: the F/T offset subtracted from the reading (6, [torque; force], S)
+        self.tare = self._tare.copy()
         self._tare_list = self._tare.tolist()
         self._has_tare = bool(np.any(self._tare != 0.0))
         g_W = gravity.copy()

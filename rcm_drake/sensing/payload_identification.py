@@ -50,8 +50,8 @@ MAX_POSES = 12
 class PayloadConfig:
     """``source``: identified (the default: identification runs before the loop;
     the estimator uses the identified mass, centre of mass and bias, and the model's
-    rotational inertia, whose effect is below the hybrid law's force level:
-    docs/hybrid.md) | model (an explicit choice: the estimator uses the simulated
+    rotational inertia: no effect on the case-1 estimate, but on case 2 and gamma_hat,
+    docs/hybrid.md "The payload's rotational inertia") | model (an explicit choice: the estimator uses the simulated
     payload exactly and the start-up tare).
     ``n_poses`` (4..12), ``samples_per_pose`` readings averaged at each pose
     (one per control period), ``seed_offset``: the identification's noise seed

@@ -1,13 +1,22 @@
 """Record the reference figures of every scenario in diagrams/ (shortened runs).
 
-Run once on the commit whose behaviour the refactor must keep:
-    .venv/bin/python tests/baseline/record_baseline.py
-It writes tests/baseline/figures.json, read by tests/test_baseline.py. With scenario
-names (``record_baseline.py breathing_fr3``) it records only those, into the existing
-file: a scenario added to diagrams/ later gets its entry from the commit that adds it
-(breathing_fr3: the commit that added the FR3).
-(``noise_std_fresh`` was added later, recorded on ea01044, the last commit with
-the old numpy noise table, whose figures are those of 51ded10.)
+Two baselines, read by tests/test_baseline.py:
+
+- ``figures.json`` (the default): the behaviour the package had before it was
+  reshaped, under the OLD defaults (ideal controller inputs, the model's payload, the
+  observer's first guess 500 N/m, 5 N s/m). Recorded on the commits named below with the
+  defaults of then; re-recorded today it takes :data:`LEGACY_OVERRIDES`, which state
+  those defaults explicitly, so that the same code path is compared:
+      .venv/bin/python tests/baseline/record_baseline.py [NAME ...]
+- ``figures_measured.json`` (``--measured``): today's defaults (measured controller
+  inputs, the identified payload, the observer's generic first guess), as the files
+  run without overrides, on shorter runs (:data:`MEASURED_DURATION`):
+      .venv/bin/python tests/baseline/record_baseline.py --measured [NAME ...]
+
+With scenario names it records only those, into the existing file: a scenario added to
+diagrams/ later gets its entry from the commit that adds it (breathing_fr3: the commit
+that added the FR3). (``noise_std_fresh`` was added later, recorded on ea01044, the last
+commit with the old numpy noise table, whose figures are those of 51ded10.)
 """
 import json
 import sys
@@ -23,6 +32,31 @@ DURATION = {"fault_sensor_dropout": 4.6, "fault_sensor_saturation": 4.3,
             "fault_trocar_jump": 3.0, "breathing_virtual_arm": 7.0,
             "tip_contact_iiwa": 7.0}
 DEFAULT_DURATION = 2.5
+#: The measured baseline's default duration (s; the scripted events keep DURATION's).
+MEASURED_DEFAULT_DURATION = 1.0
+#: The defaults the first baseline was recorded under, stated explicitly (for every
+#: file; the observer's only for the files whose law has one).
+LEGACY_OVERRIDES = ["controller_inputs.mode=ideal", "payload.source=model"]
+LEGACY_OBSERVER_OVERRIDES = ["law_settings.observer.K_env_initial=500.0",
+                             "law_settings.observer.B_env_initial=5.0"]
+FILES = {False: "figures.json", True: "figures_measured.json"}
+
+
+def duration(name: str, measured: bool) -> float:
+    return DURATION.get(name, MEASURED_DEFAULT_DURATION if measured else DEFAULT_DURATION)
+
+
+def overrides(path, measured: bool) -> list:
+    """The overrides of a baseline run of the scenario file ``path`` (duration aside):
+    none for the measured baseline, the old defaults stated for the first."""
+    if measured:
+        return []
+    from rcm_drake.scenario import load_scenario  # noqa: E402 (after sys.path in main)
+
+    extra = list(LEGACY_OVERRIDES)
+    if load_scenario(path).controller == "hybrid":
+        extra += LEGACY_OBSERVER_OVERRIDES
+    return extra
 
 
 def figures(signals, metrics) -> dict:
@@ -42,23 +76,30 @@ def figures(signals, metrics) -> dict:
     return out
 
 
-def main(only=()):
+def main(args=()):
     sys.path.insert(0, str(ROOT))
     from rcm_drake.outputs.run_folder import run_scenario  # noqa: E402
     from rcm_drake.scenario import load_scenario  # noqa: E402
 
-    result = json.loads((HERE / "figures.json").read_text()) if only else {}
+    measured = "--measured" in args
+    only = [a for a in args if a != "--measured"]
+    target = HERE / FILES[measured]
+    result = json.loads(target.read_text()) if only else {}
     for path in sorted((ROOT / "diagrams").glob("*.yaml")):
         name = path.stem
         if only and name not in only:
             continue
-        dur = DURATION.get(name, DEFAULT_DURATION)
-        s = load_scenario(path, overrides=[f"duration_s={dur}"])
+        dur = duration(name, measured)
+        s = load_scenario(path, overrides=[f"duration_s={dur}"] + overrides(path, measured))
         r = run_scenario(s, figures=False, replay=False)
         result[name] = dict(duration_s=dur, noisy=bool(s.sensor.enabled),
                             **figures(r.signals, r.metrics))
+        if measured:
+            # recorded with today's seeded noise: the same realisation, compared exactly
+            result[name]["same_realisation"] = True
+            result[name]["inputs"] = r.metrics["inputs"]
         print(name, result[name]["rcm_error_mm"], flush=True)
-    (HERE / "figures.json").write_text(json.dumps(result, indent=1))
+    target.write_text(json.dumps(result, indent=1))
 
 
 if __name__ == "__main__":

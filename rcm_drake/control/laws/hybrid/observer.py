@@ -132,14 +132,17 @@ class ObserverConfig:
     1 x its noise on the iiwa set-up (assumptions, see docs/hybrid.md)."""
 
     #: The wall stiffness/damping the observer starts from (a guess; N/m, N s/m), until
-    #: the wall identification has its own estimate. Assumed, generic: no per-trocar
-    #: stiffness is published (../shared/reference/literature.md: sweep 250-1000 N/m), so
-    #: the guess is that range's arithmetic middle, 625 N/m (at most a factor 2.5 from any
-    #: wall of it; its geometric middle, 500 N/m, is the wall the scenarios assume, which a
-    #: first guess must not be); the damping keeps the scenarios' assumed B/K = 0.01 s.
+    #: the wall identification has its own estimate (~3 s). Assumed, generic: no
+    #: per-trocar stiffness is published (../shared/reference/literature.md: sweep
+    #: 250-1000 N/m), so the guess is that range's arithmetic middle, 625 N/m: every wall
+    #: of the range is within 0.4 to 1.6 x it, short of a stiffness guessed 2 x too low,
+    #: where the loop is marginal until the identification takes (measured, docs/hybrid.md;
+    #: the range's geometric middle, 500 N/m, would put 1000 N/m there, and is the wall the
+    #: scenarios assume). No damping is published either: guessed low (2.5 N s/m, half the
+    #: scenarios' assumed 5), as a damping guessed high measured worse with a soft guess.
     #: Deliberately no scenario's true wall (tests/test_scenario.py checks diagrams/).
     K_env_initial: float = 625.0
-    B_env_initial: float = 6.25
+    B_env_initial: float = 2.5
     #: Per-axis standard deviation of the lateral RCM force estimate per sample (N).
     force_noise_N: float = 0.0125
     #: Measurement noise factor in case 2 (the separated port force is less certain).
