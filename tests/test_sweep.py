@@ -96,14 +96,17 @@ grid: {gains.K_adm: [0.05, 0.1, 0.2], trocar_motion.frequency_hz: [0.2, 0.33]}
 
 
 def test_star_is_every_registered_controller_and_random_is_seeded(tmp_path):
+    """"*": every registered law that runs on its default settings; the oracle needs its
+    tracker stated (there is no default tracker), so it is left out."""
     text = f"""scenario: {BREATHING}
 grid: {{controller: "*"}}
 random: {{n: 5, seed: 3, keys: {{trocar_motion.amplitude_m: {{uniform: [0.005, 0.015]}},
                                gains.K_adm: {{loguniform: [0.05, 0.2]}}}}}}
 """
     runs = expand(load_sweep(write(tmp_path, text)))
-    assert len(runs) == len(REGISTRY) * 5
-    assert [r.params["controller"] for r in runs[::5]] == list(REGISTRY)
+    laws = [name for name in REGISTRY if name != "oracle"]
+    assert "oracle" in REGISTRY and len(runs) == len(laws) * 5
+    assert [r.params["controller"] for r in runs[::5]] == laws
     amps = [r.params["trocar_motion.amplitude_m"] for r in runs]
     kadm = [r.params["gains.K_adm"] for r in runs]
     assert all(0.005 <= a <= 0.015 for a in amps) and all(0.05 <= k <= 0.2 for k in kadm)

@@ -168,7 +168,8 @@ def lcm_bench(out_dir=None, quick: bool = False) -> dict:
     for label, period, via in wirings:
         for inputs in ("measured",) if quick else ("ideal", "measured"):
             # ideal: the model's payload, the bias removed by the start-up tare (today's practice)
-            extra = ["payload.source=identified"] if inputs == "measured" else ["estimator.tare_s=0.1"]
+            extra = (["payload.source=identified"] if inputs == "measured"
+                     else ["payload.source=model", "estimator.tare_s=0.1"])
             s = _scenario("breathing_iiwa", f"duration_s={dur['breathing_iiwa']}", f"control_period_s={period}",
                           f"controller_inputs.mode={inputs}", *NOISE, *extra)
             run = _run(s, via)
