@@ -235,3 +235,42 @@ def test_the_compare_scenarios_load_with_the_cli(capsys, tmp_path):
     assert main(["run", str(DIAGRAMS_DIR / "compare_stiffness_step.yaml"), "--out", str(tmp_path),
                  "--set", "duration_s=0.3", "--no-replay", "--quiet"]) == 0
     assert (tmp_path / "metrics.json").is_file()
+
+
+def test_the_comparison_starts_no_observer_at_the_true_wall():
+    """compare_laws: each hybrid row at half and at twice the true wall (K and B), the
+    spread of the two reported; the oracle row's perfect tracker stated."""
+    from rcm_drake.studies.compare_laws import (
+        GUESSES,
+        OBSERVED,
+        comparison_markdown,
+        guess_spread,
+        law_overrides,
+        row_laws,
+    )
+
+    rows = row_laws()
+    assert {(law, g) for law in OBSERVED for g in GUESSES} <= set(rows)
+    assert not any(law in OBSERVED and g is None for law, g in rows) and ("oracle", None) in rows
+    true = load_scenario(SINE).environment
+    for factor in GUESSES:
+        for law in OBSERVED:
+            s = load_scenario(SINE, law_overrides(law) + guess_overrides("compare_sine", factor))
+            observer = s.law_settings["observer"]
+            assert observer["K_env_initial"] == factor * true.K_env[0] != true.K_env[0]
+            assert observer["B_env_initial"] == factor * true.B_env[0] != true.B_env[0]
+    oracle = load_scenario(SINE, law_overrides("oracle"))
+    assert oracle.law_settings["tracker"] == PERFECT_TRACKER
+    # the spread over the guesses, from the rows' figures
+    fig = lambda e, f, k: dict(rcm_error_mm={"steady_max": e, "steady_rms": e},  # noqa: E731
+                               lateral_port_force_N={"steady_max": f}, K_env={"steady_max": k},
+                               rcm_point_offset_mm={"steady_max": 1.0}, tip_error_mm={"rms": 0.0})
+    rows = [dict(condition="sine", label="sine", noise=1.0, law="hybrid", guess=g, **fig(e, f, k))
+            for g, e, f, k in ((0.5, 0.03, 0.02, 0.05), (2.0, 0.04, 0.018, 0.08))]
+    (spread,) = guess_spread(rows)
+    assert spread["rcm_error_mm"]["spread"] == pytest.approx(0.01)
+    assert spread["lateral_port_force_N"]["spread"] == pytest.approx(0.002)
+    assert spread["K_env"]["spread"] == pytest.approx(0.03)
+    md = comparison_markdown(dict(quick=True, rows=rows, spread=[spread], guesses=list(GUESSES),
+                                  extras=[], targets=[], figure="x.png"))
+    assert "| sine | 1 | hybrid | 0.5 |" in md and "0.0300 / 0.0400 | 0.0100" in md

@@ -145,7 +145,13 @@ def test_holds_the_wall_estimate_on_zero_force():
 
 
 def test_bounded_on_non_finite_input_and_recovers():
+    """A NaN burst and a hold: the estimate stays finite and bounded and recovers. The
+    observer starts from its generic first guess of the wall (ObserverConfig's, not the
+    scene's 500 N/m); the burst at 1 s restarts the wall identification before it had
+    taken, so the position estimate is back within 30 um once the wall is identified
+    again (~3 s), not before (36 um at 2.2-2.5 s on the guessed wall)."""
     scene = Scene()
+    assert ObserverConfig().K_env_initial != scene.K
     bad = (1.0, 1.3)
 
     def force(t, x_c, v_c):
@@ -154,7 +160,7 @@ def test_bounded_on_non_finite_input_and_recovers():
     def flags(t):  # the estimator flags its own hold for a while too
         return dict(held=1.0) if 1.5 <= t < 1.6 else {}
 
-    _, _, out = run(scene, 2.5, force=force, on_step=flags)
+    _, _, out = run(scene, 4.0, force=force, on_step=flags)
     for s in out:
         assert np.all(np.isfinite(s["x_hat"])) and np.all(np.isfinite(s["v_hat"]))
         assert math.isfinite(s["K"]) and np.all(np.isfinite(s["var"]))
@@ -164,15 +170,18 @@ def test_bounded_on_non_finite_input_and_recovers():
     assert during[-1]["var"][0] > 10 * out[990]["var"][0]  # out[990]: t = 0.99 s
     assert max(s["var"][0] for s in out) <= ObserverConfig().max_position_std_m ** 2 * 1.0001
     assert max(lateral_error(scene, s) for s in during) < 5e-3
-    after = [s for s in out if s["t"] > 2.2]
+    after = [s for s in out if s["t"] > 3.5]
+    assert all(abs(s["K"] - scene.K) < 0.1 * scene.K for s in after)  # identified again
     assert max(lateral_error(scene, s) for s in after) < 30e-6
 
 
 def test_reconverges_when_the_wall_stiffens():
-    scene = Scene(K=500.0, K_after=1000.0, t_step=2.5, noise=0.0125)
-    _, _, out = run(scene, 7.0)
-    before = [s for s in out if 2.0 < s["t"] < 2.5]
+    """From the generic first guess to 500 N/m, then to 1000 N/m after a step at 3.5 s
+    (the first identification takes ~2-3 s from the guess)."""
+    scene = Scene(K=500.0, K_after=1000.0, t_step=3.5, noise=0.0125)
+    _, _, out = run(scene, 8.0)
+    before = [s for s in out if 3.0 < s["t"] < 3.5]
     assert all(abs(s["K"] - 500.0) < 50.0 for s in before)
-    after = [s for s in out if s["t"] > 6.5]
+    after = [s for s in out if s["t"] > 7.5]
     assert all(abs(s["K"] - 1000.0) < 100.0 for s in after), after[-1]["K"]
     assert max(lateral_error(scene, s) for s in after) < 30e-6
