@@ -5,7 +5,8 @@ The rule: the controller gets only what a real robot and sensor give, except und
 explicit choice. What is listed under ``ideal`` is each such choice in force: the
 plant's true joint state and accelerations (``controller_inputs.mode: ideal``; over LCM
 read from the simulated driver's truth channel), the simulated payload exactly
-(``payload.source: model``), a noise-free F/T sensor (``sensor.enabled: false``), the
+(``payload.source: model``), a noise-free F/T sensor (``sensor.enabled: false``, or
+the sensor model at ``noise_scale`` 0), the
 oracle law (the trocar measured by a tracker, the comparison's reference) and a tracker
 with no latency and no noise.
 """
@@ -107,6 +108,8 @@ def controller_inputs_record(scenario, law=None, truth_channel: str | None = Non
         ideal.append("the simulated payload exactly (payload.source: model)")
     if not s.sensor.enabled:
         ideal.append("a noise-free F/T sensor (sensor.enabled: false)")
+    elif s.sensor.noise_scale == 0:
+        ideal.append("the F/T sensor model without noise (sensor.noise_scale: 0)")
     if s.controller == "oracle":
         ideal.append("the oracle law (the trocar measured by a tracker: the reference)")
     config = getattr(law, "tracker_config", None) if law is not None else None
