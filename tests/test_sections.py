@@ -59,9 +59,11 @@ def station():
 
 def test_the_servo_model_is_the_stations_servo_from_the_inputs_section_alone(station):
     """connect_derived_acceleration takes the section, the period and the station:
-    the model's gains are the station's servo's, scaled by the section's factor."""
+    with servo_model: nominal the model's gains are the station's servo's, scaled
+    by the section's factor."""
     period = 0.005
-    config = ControllerInputsConfig(mode="measured", acceleration="servo", servo_model_scale=0.5)
+    config = ControllerInputsConfig(mode="measured", acceleration="servo", servo_model="nominal",
+                                    servo_model_scale=0.5)
     controller = RcmController(Scenario(servo=station.config.servo, control_period_s=period), station)
     builder = DiagramBuilder()
     builder.AddSystem(controller)

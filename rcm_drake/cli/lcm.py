@@ -6,16 +6,28 @@ from pathlib import Path
 
 from pydrake.lcm import DrakeLcm
 
+from rcm_drake.control.servo_model import save_servo_model
 from rcm_drake.hardware.from_log import from_log
 from rcm_drake.hardware.lcm_controller import ControllerStartError, LcmController
 from rcm_drake.hardware.session import lcm_scenario, run_control_loop, run_driver_loop, run_via_lcm
 from rcm_drake.hardware.sim_driver import DriverAborted, SimDriver
 from rcm_drake.lcm.log import LcmLogWriter
 from rcm_drake.plant.robots import robot_label
-from rcm_drake.scenario import ScenarioError, load_scenario
-from rcm_drake.sim.identification import identify_for_scenario, report_dict, report_text
+from rcm_drake.plant.station import RcmStation
+from rcm_drake.scenario import ScenarioError, load_scenario, station_config
+from rcm_drake.sim.identification import (
+    identify_for_scenario,
+    identify_servo_for_scenario,
+    report_dict,
+    report_text,
+    servo_report_dict,
+    servo_report_text,
+)
 
-__all__ = ["LCM_URL_HELP", "add_parsers", "run_via_lcm_command"]
+__all__ = ["LCM_URL_HELP", "SERVO_MODEL_FILE", "add_parsers", "run_via_lcm_command"]
+
+#: The servo model ``identify --out DIR`` writes in DIR.
+SERVO_MODEL_FILE = "servo_model.yaml"
 
 LCM_URL_HELP = ("LCM URL, e.g. udpm://239.255.76.67:7667?ttl=0 (a multicast route on this host is "
                 "needed) or memq:// (in-process only)")
@@ -61,6 +73,11 @@ def control_command(args) -> int:
         print(f"rcm-drake control: controller_inputs: ideal reads the true accelerations from "
               f"{s.lcm.channels.truth} (the simulated driver's); on a robot use "
               "--set controller_inputs.mode=measured", file=sys.stderr)
+    elif s.controller_inputs.acceleration == "servo" and s.controller_inputs.servo_model in ("identified", "nominal"):
+        print(f"rcm-drake control: controller_inputs.servo_model: {s.controller_inputs.servo_model} takes "
+              "the servo model from the scenario's simulated station (identified on it before the loop, "
+              "or its own gains), not from the robot on the bus; on a robot record one with "
+              "`rcm-drake identify` and pass the FILE", file=sys.stderr)
     try:
         code = run_control_loop(controller, bus, duration_s=args.duration)
     except ControllerStartError as e:
@@ -103,15 +120,25 @@ def from_log_command(args) -> int:
 
 
 def identify_command(args) -> int:
+    """The payload (static poses) and the servo (a small excitation of the joint
+    commands, the instrument out of the port); with --out, identification.json
+    (both, with the truth of a simulated station) and servo_model.yaml (the fitted
+    servo model, for ``controller_inputs.servo_model: FILE``)."""
 
     s = load_scenario(args.scenario, overrides=args.set or [])
-    result = identify_for_scenario(s)
+    station = RcmStation(station_config(s))
+    result = identify_for_scenario(s, station)
     print(report_text(result))
+    servo = identify_servo_for_scenario(s, station)
+    print(servo_report_text(servo))
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "identification.json").write_text(json.dumps(report_dict(result), indent=1))
-        print(f"rcm-drake: identification.json in {out}/", file=sys.stderr)
+        data = dict(report_dict(result), servo=servo_report_dict(servo))
+        (out / "identification.json").write_text(json.dumps(data, indent=1))
+        save_servo_model(servo["model"], out / SERVO_MODEL_FILE)
+        print(f"rcm-drake: identification.json and {SERVO_MODEL_FILE} in {out}/ (use the servo model "
+              f"with --set controller_inputs.servo_model={out / SERVO_MODEL_FILE})", file=sys.stderr)
     return 0
 
 
@@ -146,9 +173,12 @@ def add_parsers(sub) -> None:
     p.add_argument("--set", action="append", metavar="KEY.SUB=VALUE", help="override a scenario key")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.set_defaults(fn=from_log_command)
-    p = sub.add_parser("identify", help="payload mass, centre of mass and F/T bias from static poses",
+    p = sub.add_parser("identify", help="the payload (mass, centre of mass, F/T bias) and the joint servo",
                        description="Least squares on F/T readings at up to 12 static poses "
-                                   "(sensing/payload_identification.py); prints the error budget.")
+                                   "(sensing/payload_identification.py), and a per-joint servo model "
+                                   "(kp, kd, delay) fitted to the measured positions under a small "
+                                   "excitation of the joint commands (control/servo_model.py); prints "
+                                   "both against the simulated station's truth.")
     common(p, duration=False)
-    p.add_argument("--out", help="write identification.json here")
+    p.add_argument("--out", help=f"write identification.json and {SERVO_MODEL_FILE} here")
     p.set_defaults(fn=identify_command)

@@ -53,6 +53,7 @@ from rcm_drake.scenario import ScenarioError, station_config
 from rcm_drake.scenario.trajectories import tip_trajectory
 from rcm_drake.sim.closed_loop import LOGGED
 from rcm_drake.sim.controller import RcmController
+from rcm_drake.sim.identification import servo_model_for
 
 __all__ = ["LcmController", "ControllerStartError", "TELEMETRY_PORTS"]
 
@@ -154,7 +155,8 @@ class LcmController:
             builder.Connect(in_force.predicted_output, align.uncertain_input)
             accel = connect_derived_acceleration(
                 builder, controller, s.controller_inputs, s.control_period_s, station, state.get_output_port(),
-                command_position_source=in_force.p_output, connect=False)
+                command_position_source=in_force.p_output, connect=False,
+                servo_model=servo_model_for(s.controller_inputs, s.control_period_s, station))
             accel_out = accel.get_output_port()
         else:  # ideal: the simulated driver's true accelerations (its truth channel)
             truth_sub = builder.AddNamedSystem("truth_subscriber", LcmSubscriberSystem.Make(

@@ -13,7 +13,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce, MultibodyPlant
-from pydrake.systems.framework import LeafSystem, ValueProducer
+from pydrake.systems.framework import BasicVector, LeafSystem, NumericParameterIndex, ValueProducer
 
 from rcm_drake.core.checks import bad, nonneg, vec
 from rcm_drake.core.per_step import declare_scratch, scratch
@@ -147,6 +147,10 @@ class AbdominalWall(LeafSystem):
     With ``config.changes`` the gains are a function of time (:func:`wall_gains_at`)
     and the forces depend on the context's time too.
 
+    Numeric parameter ``inserted_parameter`` (1: 1.0, the default): 0 means the
+    instrument is not in the port (before insertion: the wall exerts no force on
+    the shaft or the trocar), e.g. for an identification before the run.
+
     Each context of the block holds a plant context and the three applied forces
     of its own (a scratch cache entry), set from the inputs by each computation.
     """
@@ -190,9 +194,11 @@ class AbdominalWall(LeafSystem):
         nx = plant.num_multibody_states()
         self.plant_state_input = self.DeclareVectorInputPort("plant_state", nx)
         self.external_force_input = self.DeclareVectorInputPort("external_force_W", 6)
+        #: 1.0: the instrument is in the port; 0.0: not inserted (no wall force).
+        self.inserted_parameter = int(self.DeclareNumericParameter(BasicVector([1.0])))
         templates = self._templates
         self._scratch = declare_scratch(self, "plant_context_and_forces", lambda: _WallScratch(plant, templates))
-        inputs = {self.all_input_ports_ticket()}
+        inputs = {self.all_input_ports_ticket(), self.numeric_parameter_ticket(NumericParameterIndex(self.inserted_parameter))}
         if self._changes:  # the gains change with time
             inputs.add(self.time_ticket())
         # The plant's step needs only the applied forces: one callback per step
@@ -243,6 +249,8 @@ class AbdominalWall(LeafSystem):
         f, p_WC, s = wall_force(
             p_WT, (xl[iv0], xl[iv1], xl[iv2]), (ex, ey, ez), n, V[3:], V[:3],
             self._length, K, B, self._c_seal)
+        if context.get_numeric_parameter(self.inserted_parameter).GetAtIndex(0) < 0.5:  # not inserted
+            f = (0.0, 0.0, 0.0)
         return f, p_WC, s, n, p_WT, self.external_force_input.Eval(context).tolist()
 
     def _calc_forces(self, context, output):

@@ -20,7 +20,13 @@ Physics (all Drake's MultibodyPlant, discrete, 1 ms by default):
 * robot and trocar are servoed by computed torque from Drake's C++
   ``InverseDynamics`` (gravity and Coriolis compensation, including the
   payload, plus a stiff, critically damped PD on every joint) on a control
-  plant identical to the simulated one minus the wall; all stateless C++.
+  plant identical to the simulated one minus the wall and the robot's joint
+  friction; all stateless C++. The robot's servo (``servo``) may differ from
+  the nominal one: its gains, a transport delay of the desired state (C++
+  ``DiscreteTimeDelay``) and joint friction the servo does not know (viscous:
+  Drake joint damping, implicit in the discrete step; Coulomb: a saturated
+  velocity ramp on the plant's applied generalized force, C++ ``MatrixGain``
+  and ``Saturation``). The trocar's servo keeps the nominal gains.
 
 See ``docs/conventions.md`` for the names and sign conventions.
 """
@@ -46,10 +52,27 @@ from pydrake.multibody.tree import (
 from pydrake.solvers import Solve
 from pydrake.systems.controllers import InverseDynamics
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import Adder, MatrixGain, Multiplexer
+from pydrake.systems.primitives import (
+    Adder,
+    ConstantVectorSource,
+    DiscreteTimeDelay,
+    MatrixGain,
+    Multiplexer,
+    Saturation,
+)
 
 from rcm_drake import MODELS_PACKAGE_XML
-from rcm_drake.core.checks import ScenarioError, bad, boolean, in_range, nonneg, one_of, positive, vec3
+from rcm_drake.core.checks import (
+    ScenarioError,
+    bad,
+    boolean,
+    in_range,
+    nonneg,
+    one_of,
+    positive,
+    vec3,
+    whole_multiple,
+)
 from rcm_drake.plant import names
 from rcm_drake.plant.abdominal_wall import (
     AbdominalWall,
@@ -82,11 +105,32 @@ class InstrumentConfig:
 
 @dataclass
 class ServoConfig:
-    """Computed-torque servo gains (acceleration units) for every joint
-    (scenario key ``servo``)."""
+    """The robot's joint position servo (scenario key ``servo``): computed torque
+    ``tau = ID(q, v, a)``, ``a = kp (q_d - q) + kd (v_d - v)`` per joint (gains in
+    acceleration units), with the desired state ``[q_d; v_d]`` delayed by
+    ``delay_s`` (0 or whole plant steps; a scenario asks for whole control
+    periods), and joint friction the servo does not know: ``viscous_friction``
+    (N m s/rad, Drake joint damping added to the model's own, every robot joint)
+    and ``coulomb_friction`` (N m, every robot joint), regularised as
+    ``-coulomb_friction sat(v / coulomb_velocity_rad_s)`` (explicit: the ramp's
+    slope must stay below half a joint's inertia per plant step)."""
 
     kp: float = 1.0e5  # 1/s^2  (omega_n = 316 rad/s)
     kd: float = 632.0  # 1/s    (critically damped: 2 sqrt(kp))
+    delay_s: float = 0.0
+    viscous_friction: float = 0.0
+    coulomb_friction: float = 0.0
+    coulomb_velocity_rad_s: float = 0.1
+
+
+#: The trocar's servo (the patient's imposed motion, not the robot's servo): the
+#: nominal gains, whatever ``servo`` says.
+TROCAR_SERVO_KP, TROCAR_SERVO_KD = ServoConfig.kp, ServoConfig.kd
+#: The longest servo delay (s).
+MAX_SERVO_DELAY_S = 0.1
+#: The Coulomb ramp's largest slope per joint, in units of the joint's inertia
+#: (its mass-matrix diagonal at the start pose) per plant step: stable explicitly.
+MAX_COULOMB_RAMP = 0.5
 
 
 @dataclass
@@ -174,6 +218,17 @@ class StationConfig:
 ROBOT_SOURCES = ("local", "drake_models")
 
 
+def validate_servo_config(config: ServoConfig, time_step: float, where: str = "servo") -> None:
+    """The servo's own fields (``time_step``: the plant's, s); a scenario also asks
+    ``delay_s`` to be whole control periods (validate_scenario)."""
+    for name in ("kp", "kd", "coulomb_velocity_rad_s"):
+        positive(f"{where}.{name}", getattr(config, name))
+    in_range(f"{where}.delay_s", config.delay_s, 0.0, MAX_SERVO_DELAY_S, "s")
+    whole_multiple(f"{where}.delay_s", config.delay_s, time_step, "plant.time_step", allow_zero=True)
+    nonneg(f"{where}.viscous_friction", config.viscous_friction)
+    nonneg(f"{where}.coulomb_friction", config.coulomb_friction)
+
+
 def validate_station_config(config: StationConfig, where: str = "") -> None:
     """Raise one ScenarioError naming the field (``where`` + dotted name: the
     scenario's keys for ``where=""``) and what is allowed."""
@@ -190,8 +245,7 @@ def validate_station_config(config: StationConfig, where: str = "") -> None:
         positive(f"{w}instrument.{name}", getattr(ins, name))
     in_range(f"{w}instrument.eta0", ins.eta0, 0.0, 1.0, open_lo=True, open_hi=True)
     validate_environment_config(config.environment, f"{w}environment")
-    for name in ("kp", "kd"):
-        positive(f"{w}servo.{name}", getattr(config.servo, name))
+    validate_servo_config(config.servo, config.plant.time_step, f"{w}servo")
     vec3(f"{w}port.trocar_position_W", config.port.trocar_position_W, allow_empty=True)
     vec3(f"{w}port.insertion_direction_W", config.port.insertion_direction_W, nonzero=True,
          allow_empty=True)
@@ -364,7 +418,9 @@ class RcmStation(Diagram):
     ``port_point_W``, ``plant_state``, ``body_poses``, ``query_object``.
 
     Attributes: ``plant``, ``scene_graph``, ``control_plant``, ``handles``,
-    ``control_handles``, ``q0``, ``config``.
+    ``control_handles``, ``q0``, ``config``, ``servo_delay_steps`` (the servo's
+    delay in plant steps). :meth:`set_instrument_inserted` takes the instrument
+    out of the port in a context (no wall force).
     """
 
     def __init__(self, config: StationConfig | None = None):
@@ -378,6 +434,13 @@ class RcmStation(Diagram):
         plant, scene_graph = AddMultibodyPlant(config.plant, builder)
         plant.set_name("plant")
         handles = add_surgical_setup(plant, config)
+        if config.servo.viscous_friction > 0:
+            # Joint friction the servo does not know: damping on the simulated
+            # plant's robot joints only (the control plant has none added).
+            for j in plant.GetJointIndices(handles.robot):
+                joint = plant.get_joint(j)
+                if joint.num_velocities() == 1:
+                    joint.set_default_damping(joint.default_damping() + config.servo.viscous_friction)
         plant.Finalize()
         self.plant, self.scene_graph, self.handles = plant, scene_graph, handles
         # The set-up's own parts never touch (the arm's links keep clear; tool
@@ -424,7 +487,14 @@ class RcmStation(Diagram):
                 col_v = np.zeros(nv)
                 plant.SetVelocitiesInArray(instance, e, col_v)
                 S[nq:, offset + n + k] = col_v
-        G = np.hstack([config.servo.kp * np.eye(nq), config.servo.kd * np.eye(nv)])
+        servo = config.servo
+        # Per joint in the plant's order: the robot's gains from ``servo``, the trocar's nominal.
+        robot_v = plant.GetVelocitiesFromArray(handles.robot, np.arange(nv, dtype=float)).astype(int)
+        is_robot = np.zeros(nv, dtype=bool)
+        is_robot[robot_v] = True
+        kp = np.where(is_robot, servo.kp, TROCAR_SERVO_KP)
+        kd = np.where(is_robot, servo.kd, TROCAR_SERVO_KD)
+        G = np.hstack([np.diag(kp), np.diag(kd)])
         mux = builder.AddNamedSystem("desired_state_mux", Multiplexer([2 * nr, 2 * nt]))
         pd_desired = builder.AddNamedSystem("servo_pd_desired", MatrixGain(G @ S))
         pd_measured = builder.AddNamedSystem("servo_pd_measured", MatrixGain(-G))
@@ -442,8 +512,53 @@ class RcmStation(Diagram):
         builder.Connect(inverse_dynamics.get_output_port_generalized_force(),
                         to_actuation.get_input_port())
         builder.Connect(to_actuation.get_output_port(), plant.get_actuation_input_port())
-        builder.ExportInput(mux.get_input_port(0), "robot_desired_state")
+        self.servo_delay_steps = whole_multiple("servo.delay_s", servo.delay_s, config.plant.time_step,
+                                                "plant.time_step", allow_zero=True)
+        if self.servo_delay_steps:
+            # The robot's desired state reaches the servo delay_s late: Drake's
+            # DiscreteTimeDelay at the plant's step, updated with the plant, so the
+            # servo's step at t uses the desired state the direct path gives at
+            # t - delay_s (its output is the sample of one update ago delayed by
+            # delay_time_steps more: D - 1 for D steps), on the offset from
+            # [q0; 0] (its buffer starts at zero: at rest at q0).
+            x0 = np.concatenate([self.q0, np.zeros(nr)])
+            offset = builder.AddNamedSystem("robot_command_minus_start", ConstantVectorSource(-x0))
+            shifted = builder.AddNamedSystem("robot_command_offset", Adder(2, 2 * nr))
+            delay = builder.AddNamedSystem("robot_command_delay", DiscreteTimeDelay(
+                config.plant.time_step, self.servo_delay_steps - 1, 2 * nr))
+            start = builder.AddNamedSystem("robot_command_start", ConstantVectorSource(x0))
+            restored = builder.AddNamedSystem("robot_command_delayed", Adder(2, 2 * nr))
+            builder.Connect(offset.get_output_port(), shifted.get_input_port(1))
+            builder.Connect(shifted.get_output_port(), delay.get_input_port())
+            builder.Connect(delay.get_output_port(), restored.get_input_port(0))
+            builder.Connect(start.get_output_port(), restored.get_input_port(1))
+            builder.Connect(restored.get_output_port(), mux.get_input_port(0))
+            builder.ExportInput(shifted.get_input_port(0), "robot_desired_state")
+        else:
+            builder.ExportInput(mux.get_input_port(0), "robot_desired_state")
         builder.ExportInput(mux.get_input_port(1), "trocar_desired_state")
+        if servo.coulomb_friction > 0:
+            # Coulomb friction on the robot's joints, -tau_c sat(v / v_s): a
+            # stateless C++ ramp (MatrixGain) and Saturation on the plant's applied
+            # generalized force (Drake's plant has no Coulomb joint friction).
+            # Explicit, so the ramp's slope is bounded by the joints' inertia.
+            tau_c, v_s = servo.coulomb_friction, servo.coulomb_velocity_rad_s
+            M = control_plant.CalcMassMatrix(control_plant.CreateDefaultContext())
+            m_min = float(np.min(np.diag(M)[robot_v]))
+            v_min = config.plant.time_step * tau_c / (MAX_COULOMB_RAMP * m_min)
+            if v_s < v_min:
+                bad("servo.coulomb_velocity_rad_s", v_s,
+                    f"at least {v_min:.3g} rad/s with coulomb_friction {tau_c:g} N m at "
+                    f"plant.time_step {config.plant.time_step:g} s (the smallest joint inertia "
+                    f"at the start pose is {m_min:.3g} kg m^2; a steeper explicit ramp is unstable)")
+            W = np.zeros((nv, 2 * nq))
+            W[robot_v, nq + robot_v] = -tau_c / v_s
+            ramp = builder.AddNamedSystem("coulomb_ramp", MatrixGain(W))
+            limit = np.where(is_robot, tau_c, 0.0)
+            clip = builder.AddNamedSystem("coulomb_friction", Saturation(-limit, limit))
+            builder.Connect(plant.get_state_output_port(), ramp.get_input_port())
+            builder.Connect(ramp.get_output_port(), clip.get_input_port())
+            builder.Connect(clip.get_output_port(), plant.get_applied_generalized_force_input_port())
 
         # Abdominal wall and scripted forces on the shaft.
         env = config.environment
@@ -472,6 +587,15 @@ class RcmStation(Diagram):
         builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
         builder.BuildInto(self)
         self.set_name("rcm_station")
+        self._wall = wall
+
+    def set_instrument_inserted(self, context, inserted: bool) -> None:
+        """In ``context`` (the station's, or a diagram's that holds it): the
+        instrument in the port (True, the default) or not yet inserted (False:
+        the abdominal wall exerts no force on the shaft or the trocar)."""
+        wall_context = self._wall.GetMyMutableContextFromRoot(context)
+        wall_context.get_mutable_numeric_parameter(self._wall.inserted_parameter).SetAtIndex(
+            0, 1.0 if inserted else 0.0)
 
 
 def _check_same_ordering(a: MultibodyPlant, b: MultibodyPlant) -> None:

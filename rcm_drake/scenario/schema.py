@@ -33,7 +33,7 @@ from pydrake.systems.analysis import SimulatorConfig
 from rcm_drake.control.estimator import EstimatorConfig, validate_estimator_config
 from rcm_drake.control.gains import GainsConfig, validate_gains_config
 from rcm_drake.control.ik import IKConfig, validate_ik_config
-from rcm_drake.control.inputs import ControllerInputsConfig, validate_controller_inputs_config
+from rcm_drake.control.inputs import SERVO_MODELS, ControllerInputsConfig, validate_controller_inputs_config
 from rcm_drake.control.laws.interface import LAW_SETTINGS
 from rcm_drake.control.laws.registry import (
     absolute_reference,
@@ -196,8 +196,14 @@ def _parse_layer(text: str, path: Path | None, is_base: bool) -> tuple[dict, obj
 
 def _resolve_relative(layer: dict, folder: Path) -> None:
     """Paths in a layer made absolute against the folder of the file that sets them:
-    a recorded trocar motion, a law of one's own (``controller: MODULE:FACTORY``)."""
+    a recorded trocar motion, a law of one's own (``controller: MODULE:FACTORY``), a
+    servo model file (``controller_inputs.servo_model``)."""
     resolve_relative_files(layer, folder)
+    inputs = layer.get("controller_inputs")
+    if isinstance(inputs, dict) and isinstance(inputs.get("servo_model"), str) and (
+            inputs["servo_model"] and inputs["servo_model"] not in SERVO_MODELS
+            and not Path(inputs["servo_model"]).is_absolute()):
+        inputs["servo_model"] = str((Path(folder) / inputs["servo_model"]).resolve())
     if isinstance(layer.get("controller"), str):
         layer["controller"] = absolute_reference(layer["controller"], folder)
 
@@ -321,6 +327,7 @@ def validate_scenario(s: Scenario) -> None:
     positive("duration_s", s.duration_s)
     in_range("control_period_s", s.control_period_s, 0.0, 0.01, "s", open_lo=True)
     whole_multiple("control_period_s", s.control_period_s, s.plant.time_step, "plant.time_step")
+    whole_multiple("servo.delay_s", s.servo.delay_s, s.control_period_s, "control_period_s", allow_zero=True)
     validate_gains_config(s.gains)
     validate_trocar_motion_config(s.trocar_motion)
     validate_tip_trajectory_config(s.tip_trajectory)

@@ -23,6 +23,7 @@ from rcm_drake.scenario.trajectories import force_trajectory, tip_trajectory, tr
 from rcm_drake.sensing.sensor_model import FtSensorModel
 from rcm_drake.sensing.trocar_tracker import TrocarTracker
 from rcm_drake.sim.controller import RcmController
+from rcm_drake.sim.identification import servo_model_for
 from rcm_drake.sim.live_view import add_live_view
 
 
@@ -113,9 +114,15 @@ def build_closed_loop(scenario: Scenario, log: bool = True, meshcat=None) -> Clo
     ``meshcat``, also the live view (:mod:`rcm_drake.sim.live_view`)."""
     s = scenario
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", RcmStation(station_config(s)))
+    station = RcmStation(station_config(s))
+    # The servo model of the controller's inputs (measured, servo method): with
+    # servo_model: identified, the start-up identification on the station (in a
+    # context of its own, before the loop).
+    servo_model = servo_model_for(s.controller_inputs, s.control_period_s, station)
+    builder.AddNamedSystem("station", station)
     controller = builder.AddSystem(RcmController(s, station))
-    inputs = wire_controller_inputs(builder, station, controller, s.controller_inputs, s.control_period_s)
+    inputs = wire_controller_inputs(builder, station, controller, s.controller_inputs, s.control_period_s,
+                                    servo_model=servo_model)
     sensor = None
     if s.sensor.enabled:
         # The sensor's imperfections sit between the plant and the controller.

@@ -1,10 +1,26 @@
-"""The payload identification run (the data and fit of
-:mod:`rcm_drake.sensing.payload_identification`) on a scenario's station, and its error
-budget against the plant's true payload (ground truth: for metrics and reports only)."""
+"""The identification runs on a scenario's station: the payload's (the data and fit
+of :mod:`rcm_drake.sensing.payload_identification`) with its error budget against the
+plant's true payload, and the servo's (the excitation and fit of
+:mod:`rcm_drake.control.servo_model`) against the station's true servo (ground truth:
+for reports only)."""
+import copy
+import math
+
 import numpy as np
+from pydrake.common.yaml import yaml_dump_typed
+from pydrake.systems.analysis import Simulator
 
 from rcm_drake.control.estimator import RcmForceEstimator, payload_body_indices
+from rcm_drake.control.inputs import (
+    ControllerInputsConfig,
+    nominal_servo_model,
+    servo_model_from_config,
+    uses_servo_model,
+)
+from rcm_drake.control.servo_model import excitation, fit_servo
+from rcm_drake.core.checks import ScenarioError, whole_multiple
 from rcm_drake.plant import names
+from rcm_drake.plant.measured_signals import MeasuredJointSignals
 from rcm_drake.plant.station import RcmStation
 from rcm_drake.scenario import station_config
 from rcm_drake.sensing.payload_identification import (
@@ -17,7 +33,9 @@ from rcm_drake.sensing.payload_identification import (
 )
 from rcm_drake.sensing.sensor_model import SensorConfig
 
-__all__ = ["identify", "identify_for_scenario", "true_payload", "report_text", "report_dict"]
+__all__ = ["identify", "identify_for_scenario", "true_payload", "report_text", "report_dict",
+           "servo_identification_data", "identify_servo", "servo_model_for",
+           "identify_servo_for_scenario", "servo_report_text", "servo_report_dict"]
 
 
 def true_payload(station):
@@ -128,3 +146,163 @@ def report_dict(result: dict) -> dict:
     e = result["estimate"]
     return dict(mass_kg=e.mass_kg, com_S_m=list(e.com_S), bias=list(e.bias), n_poses=e.n_poses,
                 truth=result["truth"], errors=result["errors"], budget=result["budget"], poses=result["poses"])
+
+
+# --- the servo ---------------------------------------------------------------
+
+def servo_identification_data(inputs: ControllerInputsConfig, period: float, station) -> dict:
+    """Excite the station's robot around its start pose as ``inputs.servo_excitation``
+    says (the instrument out of the port: no wall force; the trocar held at its
+    start) and record, at every sample of period ``period``, the command sent
+    and the measured positions (``inputs``' encoder resolution: the
+    MeasuredJointSignals block's quantised positions). The station runs in a
+    context of its own (Drake's Simulator on the station, its inputs fixed step by
+    step: the command sent at sample k reaches the servo from the next plant step
+    on, as from the IK or the driver). Returns ``p``, ``q`` (K x n, offsets from
+    q0: commands and measured positions), ``q_true`` (the plant's, for reports),
+    ``h``, ``N`` (period = N h) and ``saturated`` (the robot joints whose torque
+    hit its limit at some step)."""
+    h = station.config.plant.time_step
+    N = whole_multiple("control_period_s", period, h, "plant.time_step")
+    q0 = np.asarray(station.q0, float)
+    n = len(q0)
+    p = excitation(inputs.servo_excitation, n, period)
+    K = len(p)
+    simulator = Simulator(station)
+    ctx = simulator.get_mutable_context()
+    station.set_instrument_inserted(ctx, False)
+    station.GetInputPort("trocar_desired_state").FixValue(ctx, np.zeros(6))
+    station.GetInputPort("external_force_W").FixValue(ctx, np.zeros(6))
+    command = station.GetInputPort("robot_desired_state")
+    command.FixValue(ctx, np.concatenate([q0, np.zeros(n)]))
+    measured = MeasuredJointSignals(n, q0, period, inputs.position_resolution_rad, inputs.velocity_cutoff_hz)
+    mctx = measured.CreateDefaultContext()
+    measured_in = measured.GetInputPort("robot_state")
+    measured_out = measured.GetOutputPort("position_measured")
+    state = station.GetOutputPort("robot_state")
+    plant = station.plant
+    pc = plant.GetMyContextFromRoot(ctx)
+    robot_act = plant.GetActuationFromArray(station.handles.robot, np.arange(
+        plant.num_actuated_dofs(), dtype=float)).astype(int)
+    asked, given = plant.get_actuation_input_port(), plant.get_net_actuation_output_port()
+    simulator.Initialize()
+    q, q_true = np.empty((K, n)), np.empty((K, n))
+    saturated = np.zeros(n, dtype=bool)
+    p_prev = np.zeros(n)
+    for j in range(K * N):
+        if j % N == 0:
+            x = state.Eval(ctx)
+            measured_in.FixValue(mctx, x)
+            q[j // N] = measured_out.Eval(mctx) - q0
+            q_true[j // N] = x[:n] - q0
+        if j >= 1 and (j - 1) % N == 0:  # command m, sent at sample m, from this step on
+            m = (j - 1) // N
+            command.FixValue(ctx, np.concatenate([q0 + p[m], (p[m] - p_prev) / period]))
+            p_prev = p[m]
+        a, b = asked.Eval(pc)[robot_act], given.Eval(pc)[robot_act]
+        saturated |= np.abs(a - b) > 1e-9 * np.maximum(1.0, np.abs(a))
+        simulator.AdvanceTo((j + 1) * h)
+    return dict(p=p, q=q, q_true=q_true, h=h, N=N, saturated=np.flatnonzero(saturated).tolist())
+
+
+def identify_servo(inputs: ControllerInputsConfig, period: float, station) -> dict:
+    """The servo identification (data: :func:`servo_identification_data`; fit:
+    :func:`rcm_drake.control.servo_model.fit_servo`, delays up to
+    ``servo_excitation.max_delay_s``). Returns a dict: ``model`` (ServoModel),
+    ``fit`` (ServoFit), ``data``. One ScenarioError naming the excitation when it
+    asked a joint for more torque than it gives (the fit would then model the
+    limit, not the servo)."""
+    ex = inputs.servo_excitation
+    data = servo_identification_data(inputs, period, station)
+    if data["saturated"]:
+        joints = ", ".join(str(i + 1) for i in data["saturated"])
+        raise ScenarioError(
+            f"controller_inputs.servo_excitation.amplitude_rad = {ex.amplitude_rad!r}: the "
+            f"excitation asked joint(s) {joints} for more torque than they give (the fit would "
+            "model the torque limit, not the servo); allowed: a smaller amplitude_rad or a "
+            "longer ramp_s")
+    max_delay = int(math.floor(ex.max_delay_s / period + 1e-9))
+    fit = fit_servo(data["p"], data["q"], data["h"], data["N"], max_delay)
+    fit.model.note = (f"identified: {ex.duration_s:g} s of {ex.amplitude_rad * 1e3:g} mrad steps "
+                      f"({ex.ramp_s * 1e3:g} ms ramps) at a {period * 1e3:g} ms period, measured "
+                      "positions, the instrument out of the port")
+    return dict(model=fit.model, fit=fit, data=data)
+
+
+#: Start-up identifications already run in this process: (station config, inputs,
+#: period) in YAML form -> the fitted model. The run is deterministic (the station
+#: is built from its config, the excitation from its seed), so a second run of the
+#: same set-up gets the same model without simulating again.
+_IDENTIFIED = {}
+
+
+def servo_model_for(inputs: ControllerInputsConfig, period: float, station):
+    """The servo model the controller's inputs use (the assembly hands it to
+    :func:`~rcm_drake.control.inputs.wire_controller_inputs`): None when they use
+    none (ideal, or another acceleration method); the start-up identification on
+    ``station`` for ``identified`` (once per set-up and process, see _IDENTIFIED);
+    else nominal or the FILE."""
+    if not uses_servo_model(inputs):
+        return None
+    if inputs.servo_model == "identified":
+        key = (yaml_dump_typed(station.config), yaml_dump_typed(inputs), float(period))
+        if key not in _IDENTIFIED:
+            _IDENTIFIED[key] = identify_servo(inputs, period, station)["model"]
+        return copy.deepcopy(_IDENTIFIED[key])
+    return servo_model_from_config(inputs, station, period)
+
+
+def identify_servo_for_scenario(scenario, station=None) -> dict:
+    """The scenario's servo identification (:func:`identify_servo`) against the
+    station's true servo (for reports only): ``model``, ``truth`` (kp, kd, delay
+    in periods, the friction the model does not have), ``errors`` (per joint
+    relative kp, kd; the delay in periods), ``per_delay`` (each tried delay's
+    residual summed over the joints)."""
+    s = scenario
+    station = station or RcmStation(station_config(s))
+    r = identify_servo(s.controller_inputs, s.control_period_s, station)
+    m = r["model"]
+    true = nominal_servo_model(station, s.control_period_s)
+    kp, kd = np.asarray(m.kp), np.asarray(m.kd)
+    servo = station.config.servo
+    truth = dict(kp=true.kp, kd=true.kd, delay_periods=true.delay_periods,
+                 viscous_friction=servo.viscous_friction, coulomb_friction=servo.coulomb_friction)
+    errors = dict(kp_rel=(kp / np.asarray(true.kp) - 1.0).tolist(), kd_rel=(kd / np.asarray(true.kd) - 1.0).tolist(),
+                  delay_periods=m.delay_periods - true.delay_periods)
+    fit = r["fit"]
+    return dict(model=m, truth=truth, errors=errors, best_delay_per_joint=fit.best_delay_per_joint,
+                residual_per_delay_rad=fit.residual_per_delay.tolist(),
+                quantisation_rms_rad=s.controller_inputs.position_resolution_rad / math.sqrt(12.0),
+                period=s.control_period_s)
+
+
+def servo_report_text(result: dict) -> str:
+    """The servo identification against the truth as a short text table."""
+    m, t, e = result["model"], result["truth"], result["errors"]
+    T = result["period"]
+    lines = [f"servo identification: {m.note}",
+             f"  delay     {m.delay_periods} periods ({m.delay_s * 1e3:g} ms; true {t['delay_periods']}, "
+             f"per joint {result['best_delay_per_joint']})",
+             "  joint   kp fitted (true, error)        kd fitted (true, error)     residual (quantisation rms "
+             f"{result['quantisation_rms_rad'] * 1e6:.1f} urad)"]
+    for i in range(len(m.kp)):
+        lines.append(f"  {i + 1:5d}   {m.kp[i]:9.4g} ({t['kp'][i]:.4g}, {100 * e['kp_rel'][i]:+6.2f} %)   "
+                     f"{m.kd[i]:7.4g} ({t['kd'][i]:.4g}, {100 * e['kd_rel'][i]:+6.2f} %)   "
+                     f"{m.residual_rms_rad[i] * 1e6:.2f} urad")
+    if t["viscous_friction"] or t["coulomb_friction"]:
+        lines.append(f"  (the station's joints have friction the servo law does not: viscous "
+                     f"{t['viscous_friction']:g} N m s/rad, Coulomb {t['coulomb_friction']:g} N m; "
+                     "the fit is the effective servo)")
+    ok = e["delay_periods"] == 0 and max(map(abs, e["kp_rel"] + e["kd_rel"])) <= 0.05
+    lines.append(f"  target (kp, kd within 5 %, the delay exact, at {T * 1e3:g} ms): {'met' if ok else 'MISSED'}")
+    return "\n".join(lines)
+
+
+def servo_report_dict(result: dict) -> dict:
+    """The servo identification as plain data (in identification.json)."""
+    m = result["model"]
+    return dict(kp=m.kp, kd=m.kd, delay_periods=m.delay_periods, control_period_s=m.control_period_s,
+                servo_time_step_s=m.servo_time_step_s, residual_rms_rad=m.residual_rms_rad, note=m.note,
+                truth=result["truth"], errors=result["errors"],
+                best_delay_per_joint=result["best_delay_per_joint"],
+                residual_per_delay_rad=result["residual_per_delay_rad"])
