@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from rcm_drake.control.estimator import RcmForceEstimator
+from rcm_drake.control.servo_model import load_servo_model
 from rcm_drake.plant.station import RcmStation
 from rcm_drake.scenario import DIAGRAMS_DIR, ScenarioError, load_scenario, station_config
 from rcm_drake.sensing.payload_identification import (
@@ -145,6 +146,11 @@ def test_cli_identify(tmp_path, capsys):
     code = main(["identify", str(DIAGRAMS_DIR / "breathing_iiwa.yaml"), "--out", str(tmp_path),
                  *sum((["--set", x] for x in NOISE), [])])
     assert code == 0
-    assert "target (mass 1 %, CoM 2 mm): met" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "target (mass 1 %, CoM 2 mm): met" in out
+    assert "target (kp, kd within 5 %, the delay exact, at 1 ms): met" in out  # the servo step
     data = json.loads((tmp_path / "identification.json").read_text())
     assert data["n_poses"] == 12 and abs(data["errors"]["mass_rel"]) <= 0.01
+    assert data["servo"]["errors"]["delay_periods"] == 0 and len(data["servo"]["kp"]) == 7
+    model = load_servo_model(tmp_path / "servo_model.yaml")  # the fitted model, for servo_model: FILE
+    assert model.kp == data["servo"]["kp"] and model.kd == data["servo"]["kd"]
