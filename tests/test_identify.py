@@ -127,9 +127,12 @@ def test_measured_inputs_with_identified_payload_under_gamma_noise():
     from rcm_drake.hardware.session import run_via_lcm
     from rcm_drake.studies.lcm_bench import compensation_residual
 
+    # The servo model is the station's own (servo_model: nominal): at 5 ms this loop's
+    # steady peak moves by up to +-0.15 mm under 0.5 % per-joint changes of the model
+    # (docs/servo_identification.md), so the figure is checked with the exact one.
     s = load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml", overrides=[
         "duration_s=4", "control_period_s=0.005", "controller_inputs.mode=measured",
-        "payload.source=identified", *NOISE])
+        "controller_inputs.servo_model=nominal", "payload.source=identified", *NOISE])
     assert (s.gains.K_adm, list(s.gains.K_ins)) == (0.1, [20.0, 20.0, 20.0])
     r = run_via_lcm(s, figures=False, replay=False)
     m = r.metrics

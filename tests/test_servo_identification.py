@@ -148,6 +148,8 @@ def test_fit_recovers_a_synthetic_servo_from_quantised_positions():
 def test_identification_recovers_the_stations_servo_from_measured_positions(period, servo, rtol):
     station = RcmStation(StationConfig(servo=servo))
     inputs = ControllerInputsConfig(mode="measured")
+    if servo.kp > 1.5e5:  # a stiff servo on 5 ms command steps: half the amplitude, for the torque limits
+        inputs.servo_excitation.amplitude_rad = 5e-4
     r = identify_servo(inputs, period, station)
     m, data = r["model"], r["data"]
     # The data are the measured (quantised) positions, not the true state.

@@ -128,10 +128,10 @@ class ServoExcitationConfig:
     the levels and holds."""
 
     amplitude_rad: float = 1.0e-3
-    ramp_s: float = 0.05
+    ramp_s: float = 0.03
     hold_min_s: float = 0.04
     hold_max_s: float = 0.15
-    duration_s: float = 1.0
+    duration_s: float = 1.5
     max_delay_s: float = 0.02
     seed: int = 0
 

@@ -405,7 +405,8 @@ def solve_start_pose(plant: MultibodyPlant, handles: SetupHandles,
 class RcmStation(Diagram):
     """The plant with its servo, F/T sensor and abdominal wall.
 
-    Input ports: ``robot_desired_state`` ([q; v], 2*7), ``trocar_desired_state``
+    Input ports: ``robot_desired_state`` ([q; v], 2*7; the servo gets it
+    ``servo.delay_s`` late), ``trocar_desired_state``
     (6: displacement of the trocar from its start, in the world-aligned port
     frame, and its rate), ``external_force_W`` (6: scripted force at the tip
     ``ins``; scripted force at the port point), world frame.
@@ -590,10 +591,11 @@ class RcmStation(Diagram):
         self._wall = wall
 
     def set_instrument_inserted(self, context, inserted: bool) -> None:
-        """In ``context`` (the station's, or a diagram's that holds it): the
-        instrument in the port (True, the default) or not yet inserted (False:
-        the abdominal wall exerts no force on the shaft or the trocar)."""
-        wall_context = self._wall.GetMyMutableContextFromRoot(context)
+        """In ``context`` (a context of the station itself, e.g. its Simulator's:
+        the station may be part of a built diagram too): the instrument in the port
+        (True, the default) or not yet inserted (False: the abdominal wall exerts no
+        force on the shaft or the trocar)."""
+        wall_context = self.GetMutableSubsystemContext(self._wall, context)
         wall_context.get_mutable_numeric_parameter(self._wall.inserted_parameter).SetAtIndex(
             0, 1.0 if inserted else 0.0)
 

@@ -181,7 +181,7 @@ def servo_identification_data(inputs: ControllerInputsConfig, period: float, sta
     measured_out = measured.GetOutputPort("position_measured")
     state = station.GetOutputPort("robot_state")
     plant = station.plant
-    pc = plant.GetMyContextFromRoot(ctx)
+    pc = station.GetSubsystemContext(plant, ctx)  # the station may be part of a built diagram
     robot_act = plant.GetActuationFromArray(station.handles.robot, np.arange(
         plant.num_actuated_dofs(), dtype=float)).astype(int)
     asked, given = plant.get_actuation_input_port(), plant.get_net_actuation_output_port()

@@ -92,8 +92,13 @@ def compare_runs(a: dict, b: dict) -> dict:
     return out
 
 
+#: The servo model of these tables' measured runs: the station's own (exact), as when
+#: docs/lcm.md's figures were made; the identified one is docs/servo_identification.md's.
+SERVO_MODEL = "controller_inputs.servo_model=nominal"
+
+
 def _scenario(name, *overrides):
-    return load_scenario(DIAGRAMS_DIR / f"{name}.yaml", overrides=list(overrides))
+    return load_scenario(DIAGRAMS_DIR / f"{name}.yaml", overrides=[SERVO_MODEL, *overrides])
 
 
 def _run(scenario, via_lcm):

@@ -1,5 +1,5 @@
 """The servo identified, not assumed (docs/servo_identification.md):
-``python -m rcm_drake.studies.servo_identification [DURATION_S [OUT_DIR]]``.
+``python -m rcm_drake.studies.servo_identification [OUT_DIR]``.
 
 For each true servo of the station (:data:`TRUE_SERVOS`: the nominal one, 50 %
 softer, 50 % softer with a 3 ms delay, stiffer, with joint friction): the
@@ -32,7 +32,7 @@ from rcm_drake.plant.station import ServoConfig
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 from rcm_drake.sim.identification import identify_servo_for_scenario
 
-__all__ = ["TRUE_SERVOS", "LAWS", "MODELS", "servo_overrides", "run_study", "study_markdown", "main"]
+__all__ = ["TRUE_SERVOS", "LAWS", "MODELS", "TARGET", "servo_overrides", "run_study", "study_markdown", "main"]
 
 _NOMINAL = ServoConfig()
 #: (key, label, the station's servo section as --set overrides)
@@ -130,16 +130,24 @@ def study_markdown(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: The table's run length (s) and the target's (the issue's reference, 16 s).
+TABLE_DURATION_S, TARGET_DURATION_S = 8.0, 16.0
+#: The target condition: the true servo 50 % softer with a 3 ms delay.
+TARGET = "soft_delay"
+
+
 def main(argv=None) -> int:
-    """``python -m rcm_drake.studies.servo_identification [DURATION_S [OUT_DIR]]``
-    (16 s runs into out/servo_identification by default): run the study, print
-    its tables."""
+    """``python -m rcm_drake.studies.servo_identification [OUT_DIR]`` (default
+    out/servo_identification): the table at 8 s runs (every true servo), then the
+    target condition at 16 s (in OUT_DIR/target); prints both."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    duration = float(argv[0]) if argv else 16.0
-    out = argv[1] if len(argv) > 1 else "out/servo_identification"
-    result = run_study(out, duration)
-    print(study_markdown(result))
-    return 0 if all(np.isfinite(r["rcm_error_mm"]) for r in result["rows"]) else 1
+    out = Path(argv[0] if argv else "out/servo_identification")
+    table = run_study(out, TABLE_DURATION_S)
+    target = run_study(out / "target", TARGET_DURATION_S, servos=[s for s in TRUE_SERVOS if s[0] == TARGET])
+    print(study_markdown(table))
+    print(study_markdown(target))
+    rows = table["rows"] + target["rows"]
+    return 0 if all(np.isfinite(r["rcm_error_mm"]) for r in rows) else 1
 
 
 if __name__ == "__main__":
