@@ -21,6 +21,7 @@ from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.plant.measured_signals import DEFAULT_POSITION_RESOLUTION_RAD
 from rcm_drake.plant.station import RcmStation, ServoConfig, StationConfig
 from rcm_drake.scenario import DIAGRAMS_DIR, ScenarioError, load_scenario
+from rcm_drake.sensing.payload_identification import static_readings
 from rcm_drake.sim.closed_loop import build_closed_loop
 from rcm_drake.sim.identification import identify_servo
 
@@ -58,6 +59,17 @@ def test_servo_delay_delays_the_command_by_exactly_that_many_plant_steps():
     assert np.max(np.abs(delayed[:4])) < 1e-9  # the delayed one only from the fourth (at rest before)
     np.testing.assert_allclose(delayed[3:], direct[:-3], rtol=0, atol=1e-9)
     assert np.max(np.abs(direct)) > 3e-4
+
+
+def test_static_readings_hold_the_pose_through_a_servo_delay():
+    """The payload identification's static poses: the delayed command history is held
+    at the pose, so the reading is the static one, as without a delay."""
+    readings = []
+    for servo in (SOFT, SOFT_DELAYED):
+        station = RcmStation(StationConfig(servo=servo))
+        poses = [station.q0 + 0.3, station.q0 - 0.2]
+        readings.append(static_readings(station, poses)[1])
+    np.testing.assert_allclose(readings[1], readings[0], rtol=0, atol=1e-9)
 
 
 def test_joint_friction_is_the_plants_and_not_the_servos():
@@ -183,6 +195,7 @@ def test_the_file_round_trips_and_a_run_with_it_uses_its_numbers(tmp_path):
     s = load_scenario(scenario_file)  # relative to the scenario file, made absolute
     assert s.controller_inputs.servo_model == str(path.resolve())
     loop = build_closed_loop(s, log=False)
+    assert loop.servo_model == model
     block = loop.diagram.GetSubsystemByName("acceleration_servo_model")
     expected = servo_acceleration_model(7, model.kp, model.kd, 0.001, 0.001, 3)
     for name in ("A", "B", "C", "D"):

@@ -589,6 +589,20 @@ class RcmStation(Diagram):
         builder.BuildInto(self)
         self.set_name("rcm_station")
         self._wall = wall
+        self._command_delay = delay if self.servo_delay_steps else None
+        self._x0 = np.concatenate([self.q0, np.zeros(nr)])
+
+    def hold_robot_command(self, context, robot_desired_state) -> None:
+        """In ``context`` (a context of the station itself): the servo's delayed
+        command history set to ``robot_desired_state`` ([q; v]), as if it had been
+        commanded for longer than ``servo.delay_s`` (e.g. for a static pose); with no
+        delay, nothing to do (the servo reads the input directly)."""
+        if self._command_delay is None:
+            return
+        delay_context = self.GetMutableSubsystemContext(self._command_delay, context)
+        size = delay_context.get_discrete_state_vector().size()
+        offset = np.asarray(robot_desired_state, float) - self._x0
+        delay_context.SetDiscreteState(np.tile(offset, size // len(offset)))
 
     def set_instrument_inserted(self, context, inserted: bool) -> None:
         """In ``context`` (a context of the station itself, e.g. its Simulator's:

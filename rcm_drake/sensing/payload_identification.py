@@ -180,6 +180,7 @@ def static_readings(station, poses, gravity=(0.0, 0.0, -9.81)):
         plant.SetPositions(pc, handles.trocar, d)
         plant.SetVelocities(pc, handles.trocar, np.zeros(3))
         station.GetInputPort("robot_desired_state").FixValue(context, np.concatenate([q, np.zeros(nq)]))
+        station.hold_robot_command(context, np.concatenate([q, np.zeros(nq)]))  # held there (a servo delay)
         station.GetInputPort("trocar_desired_state").FixValue(context, np.concatenate([d, np.zeros(3)]))
         R_WS = plant.CalcRelativeTransform(pc, plant.world_frame(), S).rotation().matrix()
         readings.append(station.GetOutputPort("ft_wrench_S").Eval(context).copy())

@@ -40,6 +40,9 @@ class ClosedLoop:
     #: random state of one random system (the sensor model's noise, a tracker's)
     #: from its own config's seed (see seed_context); empty without one.
     initializers: list = field(default_factory=list)
+    #: The servo model of the controller's derived accelerations (a ServoModel: the
+    #: start-up identification's, the nominal one or the file's); None without one.
+    servo_model: object = None
 
 
 def seed_context(system, root_context: Context, seed: int) -> None:
@@ -179,7 +182,7 @@ def build_closed_loop(scenario: Scenario, log: bool = True, meshcat=None) -> Clo
     diagram = builder.Build()
     diagram.set_name(f"rcm_closed_loop_{robot_label(s.robot)}_{s.controller}")
     return ClosedLoop(diagram=diagram, station=station, blocks=blocks,
-                      loggers=loggers, scenario=s, initializers=initializers)
+                      loggers=loggers, scenario=s, initializers=initializers, servo_model=servo_model)
 
 
 def build_plant_only(scenario: Scenario) -> ClosedLoop:
