@@ -245,8 +245,8 @@ def _acceleration_model_system(model: ServoModel, n: int, scale: float, period: 
     if len(model.kp) != n:
         raise ScenarioError(f"{where}: the model has {len(model.kp)} joints; allowed: a model of "
                             f"this robot's {n} joints")
-    N_ok = abs(period / model.servo_time_step_s - round(period / model.servo_time_step_s)) <= 1e-9 * period / model.servo_time_step_s
-    if not N_ok or round(period / model.servo_time_step_s) < 1:
+    N = period / model.servo_time_step_s
+    if round(N) < 1 or abs(N - round(N)) > 1e-9 * N:
         raise ScenarioError(f"{where}: control_period_s {period:g} is not a whole multiple of the "
                             f"model's servo_time_step_s {model.servo_time_step_s:g}; allowed: a model "
                             "identified with this servo step")
