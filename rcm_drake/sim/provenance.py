@@ -110,10 +110,13 @@ def controller_inputs_record(scenario, law=None, truth_channel: str | None = Non
         ideal.append("a noise-free F/T sensor (sensor.enabled: false)")
     elif s.sensor.noise_scale == 0:
         ideal.append("the F/T sensor model without noise (sensor.noise_scale: 0)")
-    if s.controller == "oracle":
-        ideal.append("the oracle law (the trocar measured by a tracker: the reference)")
+    if c.mode == "measured" and c.acceleration == "servo" and c.servo_model == "nominal":
+        ideal.append("the station's own servo gains and delay (controller_inputs.servo_model: nominal)")
+    reference = getattr(law, "reference_law", None)  # a law that is a reference says so itself
+    if reference:
+        ideal.append(reference)
     config = getattr(law, "tracker_config", None) if law is not None else None
-    tracker = tracker_record(config, reads_velocity=s.controller == "oracle")
+    tracker = tracker_record(config, reads_velocity=bool(getattr(law, "tracker_reads_velocity", False)))
     if tracker is not None and tracker["perfect"]:
         ideal.append("a perfect trocar tracker (no latency, no noise)")
     if truth_reads and c.mode != "ideal":

@@ -81,6 +81,9 @@ class OracleLaw(LeafSystem):
         #: is what asks for it
         self.tracker_config = config.tracker
         self.tracker_setting = ("controller", None)
+        self.tracker_reads_velocity = True
+        #: a reference, not a controller for a robot: runs with it say so (their inputs record)
+        self.reference_law = "the oracle law (the trocar measured by a tracker: the reference)"
         self.lead_s = float(lead_s)
         ports = declare_law_inputs(self)
         self._x_m, self._v_m = ports["x_trocar_measured_W"], ports["v_trocar_measured_W"]
