@@ -40,7 +40,6 @@ import sys
 
 import numpy as np
 from drake import lcmt_drake_signal, lcmt_force_torque, lcmt_iiwa_command, lcmt_iiwa_status
-from pydrake.lcm import DrakeLcm
 from pydrake.manipulation import IiwaCommandSender, IiwaControlMode, IiwaStatusReceiver
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, TriggerType
@@ -50,7 +49,7 @@ from pydrake.systems.primitives import Demultiplexer, LogVectorOutput, Multiplex
 from rcm_drake.control.inputs import connect_derived_acceleration
 from rcm_drake.control.laws import REGISTRY
 from rcm_drake.lcm.alignment import CommandInForce, SampleAlignment, SampleHold
-from rcm_drake.lcm.links import FaultyLink
+from rcm_drake.lcm.links import faulty_publisher
 from rcm_drake.lcm.messages import FtReceiver, SignalReceiver, SignalSender, status_problem
 from rcm_drake.plant.station import RcmStation, port_geometry
 from rcm_drake.scenario import ScenarioError, station_config
@@ -109,13 +108,8 @@ class LcmController:
                              f"({cfg.driver.status_period_s}): the controller steps on each status")
         self.bus = bus
         faults = {ch.command: (cfg.faults.command, lcmt_iiwa_command)}
-        if cfg.faults.command.any():
-            self.outbox = DrakeLcm("memq://")
-            self.link = FaultyLink(self.outbox, bus, faults)
-            pub_lcm = self.outbox
-        else:
-            self.outbox, self.link = None, None
-            pub_lcm = bus
+        pub_lcm, self.link = faulty_publisher(bus, faults)
+        self.outbox = pub_lcm if self.link is not None else None
         # The controller's model of the set-up (control plant, start pose); not simulated here.
         self.station = station = station or RcmStation(station_config(s))
         self.q0 = station.q0

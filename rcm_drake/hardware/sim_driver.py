@@ -37,7 +37,6 @@ import math
 
 import numpy as np
 from drake import lcmt_drake_signal, lcmt_force_torque, lcmt_iiwa_command, lcmt_iiwa_status
-from pydrake.lcm import DrakeLcm
 from pydrake.manipulation import IiwaCommandReceiver, IiwaControlMode, IiwaStatusSender
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem, TriggerType
@@ -52,7 +51,7 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
-from rcm_drake.lcm.links import FaultyLink, LinkFaults
+from rcm_drake.lcm.links import LinkFaults, faulty_publisher
 from rcm_drake.lcm.messages import FtSender, SignalSender, command_problem
 from rcm_drake.plant.measured_signals import MeasuredJointSignals
 from rcm_drake.plant.station import RcmStation
@@ -134,13 +133,8 @@ class SimDriver:
                                   jitter_periods=f.jitter_periods, seed=f.seed + 1)
         faults = {ch.status: (cfg.faults.status, lcmt_iiwa_status), ch.ft: (cfg.faults.ft, lcmt_force_torque),
                   ch.truth: (truth_faults, lcmt_drake_signal)}
-        if any(f.any() for f, _ in faults.values()):
-            self.outbox = DrakeLcm("memq://")
-            self.link = FaultyLink(self.outbox, bus, faults)
-            pub_lcm = self.outbox
-        else:
-            self.outbox, self.link = None, None
-            pub_lcm = bus
+        pub_lcm, self.link = faulty_publisher(bus, faults)
+        self.outbox = pub_lcm if self.link is not None else None
         measured = s.controller_inputs.mode == "measured"
 
         builder = DiagramBuilder()

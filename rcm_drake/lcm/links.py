@@ -26,10 +26,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from drake import lcmt_force_torque, lcmt_iiwa_command, lcmt_iiwa_status
+from pydrake.lcm import DrakeLcm
 
 from rcm_drake.core.checks import bad, in_range, integer, nonneg
 
-__all__ = ["FaultWindow", "LinkFaults", "validate_link_faults", "FaultyLink", "MESSAGE_FAULTS"]
+__all__ = ["faulty_publisher", "FaultWindow", "LinkFaults", "validate_link_faults", "FaultyLink", "MESSAGE_FAULTS"]
 
 MESSAGE_FAULTS = ("stale", "nonfinite", "wrong_num_joints", "out_of_order")
 
@@ -178,3 +179,14 @@ class FaultyLink:
         if due and pump is not None:
             pump()
         return len(due)
+
+
+def faulty_publisher(bus, channels: dict):
+    """Where a sender publishes so that ``channels``' faults (channel -> (LinkFaults,
+    LCM type)) apply on the way to ``bus``: ``(publish_to, link)``, a memq:// outbox and
+    the :class:`FaultyLink` that relays it when any channel has a fault (call
+    ``link.tick`` once per period), else ``(bus, None)``."""
+    if not any(f.any() for f, _ in channels.values()):
+        return bus, None
+    outbox = DrakeLcm("memq://")
+    return outbox, FaultyLink(outbox, bus, channels)
