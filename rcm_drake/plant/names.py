@@ -37,3 +37,10 @@ TROCAR_JOINTS = ("trocar_x", "trocar_y", "trocar_z")
 
 #: The robot's flange frame (z out of the flange face).
 FLANGE = "flange"
+
+#: Model instance of the tissue blocks (scenario key ``tissue``); each block's body is
+#: its ``name`` or ``tissue_<i>`` (rcm_drake.plant.tissue).
+TISSUE = "tissue"
+TISSUE_PREFIX = "tissue_"
+#: The tip's collision sphere on the shaft (only with tissue), distal pole at ``ins``.
+TIP_GEOMETRY = "tip_collision"

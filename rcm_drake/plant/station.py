@@ -65,6 +65,16 @@ from rcm_drake.plant.robots import (
     robot_model,
     validate_robot,
 )
+from rcm_drake.plant.tissue import (
+    TipContactConfig,
+    TipContactForce,
+    TissueConfig,
+    add_tip_geometry,
+    add_tissue,
+    filter_tissue_pairs,
+    validate_tip_contact_config,
+    validate_tissue_list,
+)
 
 
 @dataclass
@@ -148,8 +158,8 @@ def validate_plant_config(config: MultibodyPlantConfig, where: str = "plant") ->
 @dataclass
 class StationConfig:
     """The surgical set-up. A scenario extends it: its keys ``robot``,
-    ``robot_source``, ``plant``, ``instrument``, ``environment``, ``servo`` and
-    ``port`` are these fields."""
+    ``robot_source``, ``plant``, ``instrument``, ``environment``, ``servo``,
+    ``port``, ``tissue`` and ``tip_contact`` are these fields."""
 
     #: A built-in robot's name (models/robots.yaml) or a serial arm from a model
     #: file (:class:`~rcm_drake.plant.robots.RobotFile`).
@@ -164,6 +174,10 @@ class StationConfig:
     environment: EnvironmentConfig = field(default_factory=EnvironmentConfig)
     servo: ServoConfig = field(default_factory=ServoConfig)
     port: PortConfig = field(default_factory=PortConfig)
+    #: Compliant tissue blocks the tip can touch (rcm_drake.plant.tissue).
+    tissue: list[TissueConfig] = field(default_factory=list)
+    #: The tip's collision sphere, registered when there is tissue.
+    tip_contact: TipContactConfig = field(default_factory=TipContactConfig)
 
     def __eq__(self, other):
         """Every field equal, compared in YAML form: Drake's bound configs (plant)
@@ -195,6 +209,11 @@ def validate_station_config(config: StationConfig, where: str = "") -> None:
     vec3(f"{w}port.trocar_position_W", config.port.trocar_position_W, allow_empty=True)
     vec3(f"{w}port.insertion_direction_W", config.port.insertion_direction_W, nonzero=True,
          allow_empty=True)
+    validate_tissue_list(config.tissue, f"{w}tissue")
+    validate_tip_contact_config(config.tip_contact, f"{w}tip_contact")
+    if config.tissue and config.plant.contact_model == "point":
+        bad(f"{w}plant.contact_model", config.plant.contact_model,
+            "hydroelastic | hydroelastic_with_fallback (the tissue is hydroelastic)")
     if not isinstance(config.robot, str) and not config.port.trocar_position_W:
         bad(f"{w}port.trocar_position_W", config.port.trocar_position_W,
             "3 finite numbers (m, world): a robot from a file has no default port; a point "
@@ -212,6 +231,7 @@ class SetupHandles:
     X_WP: RigidTransform  # port frame (world-aligned) at the trocar centre
     p_W_tip0: np.ndarray  # tip (ins) at t = 0
     p_W_ee0: np.ndarray  # shaft's proximal end at t = 0
+    tissue: list = field(default_factory=list)  # the tissue blocks' bodies
 
 
 def port_geometry(config: StationConfig):
@@ -282,8 +302,12 @@ def add_surgical_setup(plant: MultibodyPlant, config: StationConfig) -> SetupHan
     p_WT, n_W, p_W_ee, p_W_ins = port_geometry(config)
     X_WP = RigidTransform(p_WT)
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(names.PORT_BASE, trocar), X_WP)
+    tissue = add_tissue(plant, config.tissue, p_WT, p_W_ins, plant.GetBodyByName(names.TROCAR, trocar))
+    if config.tissue:
+        add_tip_geometry(plant, plant.GetBodyByName(names.SHAFT, instrument), config.instrument.length_m,
+                         config.tip_contact)
     return SetupHandles(robot=robot, tool=tool, instrument=instrument, trocar=trocar,
-                        X_WP=X_WP, p_W_tip0=p_W_ins, p_W_ee0=p_W_ee)
+                        X_WP=X_WP, p_W_tip0=p_W_ins, p_W_ee0=p_W_ee, tissue=tissue)
 
 
 def make_control_plant(config: StationConfig):
@@ -360,7 +384,8 @@ class RcmStation(Diagram):
     exerts on the sensor, about and in the sensor frame S: at rest it reads the
     payload's weight), ``robot_state``, ``robot_acceleration`` (vdot of the
     robot from the last step), ``port_force_W`` (true force on the shaft at the
-    port point: wall plus scripted), ``tip_force_W``, ``trocar_position_W``,
+    port point: wall plus scripted), ``tip_force_W`` (true force on the tip:
+    scripted plus the shaft's contact forces, from Drake's contact results), ``trocar_position_W``,
     ``port_point_W``, ``plant_state``, ``body_poses``, ``query_object``.
 
     Attributes: ``plant``, ``scene_graph``, ``control_plant``, ``handles``,
@@ -382,14 +407,16 @@ class RcmStation(Diagram):
         self.plant, self.scene_graph, self.handles = plant, scene_graph, handles
         # The set-up's own parts never touch (the arm's links keep clear; tool
         # and trocar have no collision geometry): filter the robot's pairs so
-        # no step pays for their queries. Contact with anything a user adds
-        # stays on.
+        # no step pays for their queries (the tip sphere is the instrument's: it
+        # never meets the arm). Contact with anything a user adds stays on; the
+        # tissue blocks do not collide with each other.
         bodies = [plant.get_body(b) for instance in (handles.robot, handles.tool,
                                                      handles.instrument)
                   for b in plant.GetBodyIndices(instance)]
         geometries = [g for body in bodies for g in plant.GetCollisionGeometriesForBody(body)]
         scene_graph.collision_filter_manager().Apply(
             CollisionFilterDeclaration().ExcludeWithin(GeometrySet(geometries)))
+        filter_tissue_pairs(plant, scene_graph, handles.tissue)
 
         control_plant, control_handles = make_control_plant(config)
         self.control_plant, self.control_handles = control_plant, control_handles
@@ -453,7 +480,12 @@ class RcmStation(Diagram):
                         plant.get_applied_spatial_force_input_port())
         builder.ExportInput(wall.external_force_input, "external_force_W")
         builder.ExportOutput(wall.port_force_output, "port_force_W")
-        builder.ExportOutput(wall.tip_force_output, "tip_force_W")
+        # The true tip force: the scripted one plus the shaft's contact forces
+        # (the tip sphere on tissue), from Drake's contact results.
+        tip = builder.AddNamedSystem("tip_contact_force", TipContactForce(plant))
+        builder.Connect(plant.get_contact_results_output_port(), tip.contact_results_input)
+        builder.Connect(wall.tip_force_output, tip.scripted_tip_force_input)
+        builder.ExportOutput(tip.tip_force_output, "tip_force_W")
         builder.ExportOutput(wall.trocar_position_output, "trocar_position_W")
         builder.ExportOutput(wall.port_point_output, "port_point_W")
         builder.ExportOutput(wall.K_env_output, "K_env_W")
