@@ -22,7 +22,8 @@ from rcm_drake.core.per_step import all_finite, declare_part_ports, declare_plan
 from rcm_drake.plant import names
 
 __all__ = ["EstimatorConfig", "validate_estimator_config", "RcmForceEstimator", "ESTIMATE_PARTS",
-           "ESTIMATE_LAYOUT", "ESTIMATE_SIZE", "payload_body_indices", "robot_velocity_columns"]
+           "ESTIMATE_LAYOUT", "ESTIMATE_SIZE", "payload_body_indices", "robot_velocity_columns",
+           "tip_force_noise_covariance"]
 
 #: The estimate, part by part: output port name -> size. Each part is an output
 #: port and a discrete-state group (its last finite value).
@@ -374,6 +375,32 @@ class RcmForceEstimator(LeafSystem):
         R = np.array(R_WS)
         return R @ np.array(f), R @ np.array(m), self._S.CalcPoseInWorld(plant_context)
 
+    def estimate_at_rest(self, q, reading_S, eta) -> dict:
+        """The estimate's parts (name -> array, :data:`ESTIMATE_PARTS`) for the robot
+        at rest at joint angles ``q`` (v = vdot = 0), the raw reading ``reading_S``
+        and ``eta``: the block's own computation, on a plant context of its own."""
+        plant_context = self._plant.CreateDefaultContext()
+        zeros = np.zeros(self._nv)
+        self._plant.SetPositionsAndVelocities(plant_context, self._robot,
+                                              np.concatenate([np.asarray(q, float), zeros]))
+        r = (np.asarray(reading_S, dtype=float) - self._tare).tolist()
+        out = self._estimate_from(plant_context, zeros, zeros, r, float(eta))
+        if out is None:
+            raise ValueError("the estimate is not finite at this pose / eta")
+        return {name: np.array(out[sl]) for name, sl in _part_slices().items()}
+
+    def tip_force_sensitivity(self, q, eta) -> np.ndarray:
+        """``M = d f_ins_case2_W / d reading`` (3 x 6) at rest at ``q`` and ``eta``: the
+        case-2 tip-force estimate is linear in the reading (at a given pose), so
+        the columns are the estimate's changes for unit changes of each axis."""
+        base = self.estimate_at_rest(q, self._tare, eta)["f_ins_case2_W"]
+        M = np.empty((3, 6))
+        for j in range(6):
+            r = self._tare.copy()
+            r[j] += 1.0
+            M[:, j] = self.estimate_at_rest(q, r, eta)["f_ins_case2_W"] - base
+        return M
+
     def _estimate(self, context):
         """The estimate (list of _N floats, the parts of ESTIMATE_PARTS in order)
         from the current inputs; None when an input or the result is non-finite."""
@@ -436,6 +463,18 @@ class RcmForceEstimator(LeafSystem):
         if estimate[_N] == 0.0:  # else the state (the last finite estimate) is kept
             for group, sl in self._held:
                 discrete_state.set_value(group, estimate[sl])
+
+
+def tip_force_noise_covariance(estimator: RcmForceEstimator, q, eta, reading_std_S) -> np.ndarray:
+    """Covariance (3 x 3, N^2, world) of the case-2 tip-force estimate
+    ``f_ins_case2_W`` from independent reading errors of standard deviation
+    ``reading_std_S`` (6, ``[torque; force]`` in S, e.g.
+    rcm_drake.sensing.sensor_model.reading_noise_std), at rest at ``q`` and ``eta``:
+    ``M diag(std^2) M^T`` with M the estimator's sensitivity
+    (:meth:`RcmForceEstimator.tip_force_sensitivity`)."""
+    M = estimator.tip_force_sensitivity(q, eta)
+    std = np.asarray(reading_std_S, dtype=float).reshape(6)
+    return (M * std ** 2) @ M.T
 
 
 def _part_slices() -> dict:

@@ -47,6 +47,7 @@ __all__ = [
     "GAMMA_SI_65_5_RANGE",
     "lowpass_alpha",
     "sample_index",
+    "reading_noise_std",
 ]
 
 #: Layout of the ``sensor_status`` output.
@@ -337,6 +338,20 @@ class FtReadout(LeafSystem):
                 saturated = 1.0
                 break
         output.SetFromVector(y + [stale, saturated, 0.0 if all_finite(y) else 1.0])
+
+
+def reading_noise_std(config: SensorConfig) -> np.ndarray:
+    """Standard deviation (6, ``[torque; force]`` in S) of the reading's error about
+    the true wrench that the sensor's configuration implies, per sample: the
+    Gaussian noise ``noise_scale noise_std`` and the quantisation's
+    ``resolution / sqrt(12)`` (uniform, independent of the noise), in quadrature;
+    zeros for an ideal sensor (``enabled`` false). Bias, drift and faults are not
+    noise and are not counted."""
+    if not config.enabled:
+        return np.zeros(6)
+    std = _six(config, "noise_std") * float(config.noise_scale)
+    res = _six(config, "resolution")
+    return np.sqrt(std ** 2 + res ** 2 / 12.0)
 
 
 def lowpass_alpha(cutoff_hz: float, period: float) -> float:

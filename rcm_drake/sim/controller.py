@@ -9,7 +9,12 @@ import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Demultiplexer
 
-from rcm_drake.control.estimator import ESTIMATE_LAYOUT, RcmForceEstimator, payload_body_indices
+from rcm_drake.control.estimator import (
+    ESTIMATE_LAYOUT,
+    RcmForceEstimator,
+    payload_body_indices,
+    tip_force_noise_covariance,
+)
 from rcm_drake.control.ik import AugmentedJacobianIK
 from rcm_drake.control.laws.interface import LAW_INPUTS, LAW_OUTPUT, logged_outputs
 from rcm_drake.control.laws.registry import resolve_law
@@ -20,7 +25,7 @@ from rcm_drake.plant import names
 from rcm_drake.plant.station import RcmStation
 from rcm_drake.scenario import Scenario
 from rcm_drake.sensing.payload_identification import estimator_payload_params
-from rcm_drake.sensing.sensor_model import ForceLowPass
+from rcm_drake.sensing.sensor_model import ForceLowPass, reading_noise_std
 from rcm_drake.sensing.tare import startup_tare
 from rcm_drake.sim.identification import identify
 
@@ -45,9 +50,14 @@ def make_blocks(scenario: Scenario, station: RcmStation) -> dict:
                                      payload_body_indices(plant))
         tare = startup_tare(station, s.sensor, s.estimator.tare_s, period,
                             M.get_mass(), M.get_com())
-    blocks["estimator"] = RcmForceEstimator(plant, robot, s.estimator, period=period, tare=tare, **payload)
+    blocks["estimator"] = est = RcmForceEstimator(plant, robot, s.estimator, period=period, tare=tare, **payload)
+    # The selector's test assumes the tip-force estimate's noise that the sensor's
+    # configuration implies, propagated through the estimator at the start pose.
+    eta0 = s.instrument.eta0
     blocks["selector"] = GammaCaseSelector(
-        s.selector, period=period, min_lateral_force_N=s.estimator.min_lateral_force_N)
+        s.selector, period=period, min_lateral_force_N=s.estimator.min_lateral_force_N,
+        tip_force_covariance_W=tip_force_noise_covariance(est, station.q0, eta0, reading_noise_std(s.sensor)),
+        eta0=eta0, d_ins0_W=est.estimate_at_rest(station.q0, tare, eta0)["d_ins_W"])
     if s.filter.cutoff_hz > 0 and math.isfinite(s.filter.cutoff_hz):
         blocks["filter"] = ForceLowPass(s.filter.cutoff_hz, period=period)
     blocks["rcm_law"] = make_law(s, station)
@@ -93,6 +103,10 @@ CONTROLLER_OUTPUTS = {
     "x_rcm_W": ("ik", "x_rcm_W"),
     "f_rcm_selected_W": ("selector", "f_rcm_hat_W"),
     "case": ("selector", "case"),
+    "gamma_case": ("selector", "gamma_case"),
+    "tip_force_present": ("selector", "tip_force_present"),
+    "onset_cusum": ("selector", "onset_cusum"),
+    "release_cusum": ("selector", "release_cusum"),
     "f_rcm_case1_W": ("estimator", "f_rcm_case1_W"),
     "f_rcm_case2_W": ("estimator", "f_rcm_case2_W"),
     "f_ins_case2_W": ("estimator", "f_ins_case2_W"),
@@ -133,7 +147,7 @@ class RcmController(Diagram):
             builder.ExportInput(est.GetInputPort(name), name)
         builder.ExportInput(est.GetInputPort("ft_wrench_S"), "ft_wrench_S")
         c(out("ik", "eta"), est.GetInputPort("eta"))
-        for name in ("gamma_hat", "lateral_force", "f_rcm_case1_W", "f_rcm_case2_W"):
+        for name in ("gamma_hat", "lateral_force", "f_rcm_case1_W", "f_rcm_case2_W", "f_ins_case2_W"):
             c(out("estimator", name), sel.GetInputPort(name))
         c(out("ik", "eta"), sel.GetInputPort("eta"))
         f_rcm_hat = out("selector", "f_rcm_hat_W")
