@@ -54,6 +54,13 @@ __all__ = [
     "comparison_metrics",
     "compute_metrics",
     "write_metrics",
+    "tip_force_N",
+    "contact_segments",
+    "case_truth",
+    "wrong_case_fraction",
+    "case_changes",
+    "contact_event_metrics",
+    "contact_event_summary",
 ]
 
 #: Signals compute_metrics needs (``events`` is optional and not used).
@@ -474,6 +481,10 @@ def compute_metrics(signals: Mapping, sim_s: float, wall_s: float,
       settle_excluded_s}``; the relative error is the median over contact samples, leaving
       out the first ``contact_settle_s`` of each contact and samples whose lateral tip
       force is zero, of |P(f_ins_hat - f_tip)| / |P f_tip| (None if no sample is left).
+    - ``contact_events``: one entry per contact of the TRUE tip force
+      (:func:`contact_event_metrics`: onset and release detected after how long,
+      wrong-case fraction during and after); ``case_changes``: how often the
+      selected case changed.
     - ``rcm_error_amplitude_mm``: steady-state amplitude of the SIGNED lateral RCM error
       ``P (x_trocar - x_ee)``: half its peak-to-peak range along its principal direction
       over the steady window (see :func:`principal_amplitude`). A constant offset does not
@@ -522,6 +533,8 @@ def _compute_metrics(sig, sim_s, wall_s, steady_fraction, contact_settle_s) -> d
                 "final": float(eta[-1])},
         "case2_fraction": float(np.mean(case == 2)),
         "contact": _contact_metrics(sig, contact_settle_s),
+        "contact_events": contact_event_metrics(sig),
+        "case_changes": case_changes(sig),
         "rcm_error_amplitude_mm": 1e3 * principal_amplitude(rcm_error_vector_m(sig)[steady]),
         "steady_fraction": float(steady_fraction),
         "n_samples": int(t.size),
@@ -543,3 +556,158 @@ def write_metrics(path, metrics: dict) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(_clean(metrics), indent=2, allow_nan=False) + "\n")
     return path
+
+
+# --------------------------------------------------------------------------------------
+# The case selector, contact by contact (from the TRUE tip force)
+# --------------------------------------------------------------------------------------
+#: The force (N) from which a contact is taken as resolvable: 8 resolution steps of an
+#: ATI Gamma's lateral axes (1/80 N), above the case-2 estimate's noise at 1 and 3 x
+#: Gamma noise (0.01-0.03 N across the shaft). Below it the selected case changes the
+#: RCM estimate by less than this; the onset and release are also timed from here.
+RESOLVED_FORCE_N = 0.1
+
+
+def tip_force_N(signals) -> np.ndarray:
+    """|f_tip_W|: the true force on the tip (scripted plus Drake's contact), N."""
+    return np.linalg.norm(_f(signals["f_tip_W"]), axis=-1)
+
+
+def contact_segments(signals, threshold_N: float = CONTACT_THRESHOLD_N) -> list[tuple[int, int]]:
+    """The true tip contacts: maximal runs of samples with |f_tip| > threshold_N, as
+    half-open index ranges."""
+    return true_segments(tip_force_N(signals) > threshold_N)
+
+
+def case_truth(signals, threshold_N: float = CONTACT_THRESHOLD_N, resolved_N: float = 0.0) -> np.ndarray:
+    """The true case per sample: 2 where |f_tip| > max(threshold_N, resolved_N), 1 where
+    |f_tip| <= threshold_N, 0 (either is right) in between: a contact too light to be
+    resolved (``resolved_N`` > threshold_N; 0: none)."""
+    f = tip_force_N(signals)
+    out = np.where(f > threshold_N, 2, 1)
+    if resolved_N > threshold_N:
+        out[(f > threshold_N) & (f <= resolved_N)] = 0
+    return out
+
+
+def wrong_case_fraction(signals, threshold_N: float = CONTACT_THRESHOLD_N, resolved_N: float = 0.0,
+                        window=None) -> float | None:
+    """Fraction of samples (of ``window``, a boolean mask; default all) whose selected
+    case is not the true one (:func:`case_truth`; samples whose truth is "either" do not
+    count). None when no sample counts."""
+    truth = case_truth(signals, threshold_N, resolved_N)
+    case = np.asarray(signals["case"]).ravel()
+    keep = truth > 0
+    if window is not None:
+        keep &= np.asarray(window, dtype=bool)
+    if not np.any(keep):
+        return None
+    return float(np.mean(case[keep] != truth[keep]))
+
+
+def case_changes(signals, window=None) -> int:
+    """How often the selected case changed (over ``window``, a boolean mask, if given)."""
+    case = np.asarray(signals["case"]).ravel()
+    changed = np.concatenate(([False], case[1:] != case[:-1]))
+    if window is not None:
+        changed &= np.asarray(window, dtype=bool)
+    return int(np.sum(changed))
+
+
+def _release_delay(t, case, i_end, i_stop, i_from):
+    """Signed release delay: from the contact's end (sample i_end) to the case's return to
+    1 and staying there until i_stop; negative when the case was 1 already (the last
+    return before i_end, not earlier than sample i_from); None when it never returns."""
+    after = case[i_end:i_stop]
+    if i_end > 0 and case[i_end - 1] == 1:
+        two = np.flatnonzero(case[i_from:i_end] == 2)
+        if two.size == 0:
+            return None  # never in case 2 during the contact: no release to time
+        return float(t[i_from + two[-1] + 1] - t[i_end])
+    ones = np.flatnonzero(after == 1)
+    if ones.size == 0:
+        return None
+    return float(t[i_end + ones[0]] - t[i_end]) if i_end < t.size else None
+
+
+def contact_event_metrics(signals, threshold_N: float = CONTACT_THRESHOLD_N,
+                          resolved_N: float = RESOLVED_FORCE_N) -> list[dict]:
+    """The selector's figures for each true tip contact (|f_tip| > threshold_N), from
+    the true tip force and the selected ``case``:
+
+    ``start_s``, ``end_s`` (first sample in contact, first sample after it),
+    ``peak_N``; ``onset_delay_s``: from ``start_s`` to the first sample in case 2 (None:
+    never during the contact); ``release_delay_s``: from ``end_s`` to the case's return
+    to 1 (signed: negative when it returned before the force was gone; None: not before
+    the next contact or the end of the run); the same two from the resolvable force
+    (``resolved_N``): ``onset_delay_resolved_s`` from the first sample at or above it,
+    ``release_delay_resolved_s`` from the first sample after the last one at or above
+    it (None when the contact never reaches it); ``wrong_during``: fraction of the
+    contact's samples in case 1; ``wrong_during_resolved``: the same over its samples
+    at or above ``resolved_N``; ``wrong_after``: fraction of the samples from its end to
+    the next contact (or the end of the run) in case 2; ``interruptions``: runs of case
+    1 between the contact's first and last samples in case 2 (chatter; 0: none)."""
+    t = _f(signals["t"]).ravel()
+    case = np.asarray(signals["case"]).ravel()
+    f = tip_force_N(signals)
+    segments = true_segments(f > threshold_N)
+    out = []
+    for j, (a, b) in enumerate(segments):
+        i_stop = segments[j + 1][0] if j + 1 < len(segments) else t.size
+        during = case[a:b]
+        two = np.flatnonzero(during == 2)
+        strong = np.flatnonzero(f[a:b] >= resolved_N)
+        ev = {"start_s": float(t[a]), "end_s": float(t[b]) if b < t.size else None,
+              "peak_N": float(np.max(f[a:b])),
+              "onset_delay_s": float(t[a + two[0]] - t[a]) if two.size else None,
+              "release_delay_s": _release_delay(t, case, b, i_stop, a) if b < t.size else None,
+              "onset_delay_resolved_s": None, "release_delay_resolved_s": None,
+              "wrong_during": float(np.mean(during != 2)),
+              "wrong_during_resolved": (float(np.mean(during[strong] != 2)) if strong.size else None),
+              "wrong_after": float(np.mean(case[b:i_stop] != 1)) if b < i_stop else None,
+              "interruptions": (len(true_segments(during[two[0]:two[-1] + 1] == 1)) if two.size else 0)}
+        if strong.size:
+            s0, s1 = a + strong[0], a + strong[-1] + 1
+            later = np.flatnonzero(case[s0:b] == 2)
+            ev["onset_delay_resolved_s"] = float(t[s0 + later[0]] - t[s0]) if later.size else None
+            if s1 < t.size:
+                ev["release_delay_resolved_s"] = _release_delay(t, case, s1, i_stop, a)
+        out.append(ev)
+    return _clean(out)
+
+
+def contact_event_summary(signals, threshold_N: float = CONTACT_THRESHOLD_N,
+                          resolved_N: float = RESOLVED_FORCE_N) -> dict:
+    """The per-contact figures reduced for a study (one row per run): ``n_contacts``,
+    the worst ``onset_delay_s`` / ``release_delay_s`` (largest; None if some contact was
+    never detected / never released, so that a miss is never averaged away) and their
+    resolved-force forms, ``wrong_case_fraction`` (all samples, any contact counts),
+    ``wrong_case_resolved_fraction`` (contacts below ``resolved_N`` are either case),
+    ``interruptions`` (summed over the contacts), ``case_changes`` and ``false_onsets``
+    (switches to case 2 at a sample with no tip force)."""
+    events = contact_event_metrics(signals, threshold_N, resolved_N)
+
+    def worst(key):
+        values = [e[key] for e in events]
+        if not values:
+            return None
+        if any(v is None for v in values):
+            return None
+        return float(max(values))
+
+    case = np.asarray(signals["case"]).ravel()
+    free = tip_force_N(signals) <= threshold_N
+    onsets = np.concatenate(([False], (case[1:] == 2) & (case[:-1] != 2)))
+    return _clean({
+        "n_contacts": len(events),
+        "onset_delay_max_s": worst("onset_delay_s"),
+        "release_delay_max_s": worst("release_delay_s"),
+        "onset_delay_resolved_max_s": worst("onset_delay_resolved_s"),
+        "release_delay_resolved_max_s": worst("release_delay_resolved_s"),
+        "contacts_missed": sum(e["onset_delay_s"] is None for e in events),
+        "wrong_case_fraction": wrong_case_fraction(signals, threshold_N),
+        "wrong_case_resolved_fraction": wrong_case_fraction(signals, threshold_N, resolved_N),
+        "interruptions": sum(e["interruptions"] for e in events),
+        "case_changes": case_changes(signals),
+        "false_onsets": int(np.sum(onsets & free)),
+    })

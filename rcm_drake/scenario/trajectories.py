@@ -15,7 +15,7 @@ from rcm_drake.scenario.breathing import (
 )
 
 TROCAR_KINDS = ("none", "sine", "step", "breathing", "breathing_heartbeat", "recorded")
-TIP_KINDS = ("hold", "circle", "line")
+TIP_KINDS = ("hold", "circle", "line", "waypoints")
 FORCE_SITES = ("port", "tip")
 
 
@@ -59,6 +59,15 @@ def validate_trocar_motion_config(m: TrocarMotionConfig, where: str = "trocar_mo
 
 
 @dataclass
+class TipWaypoint:
+    """The tip's offset from its start position (world axes, m) reached at ``at_s``
+    (an item of ``tip_trajectory.waypoints``)."""
+
+    at_s: float = 0.0
+    offset_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+
+@dataclass
 class TipTrajectoryConfig:
     """Desired tip (``ins``) path, starting where the tip is at t = 0 (scenario key
     ``tip_trajectory``).
@@ -66,6 +75,11 @@ class TipTrajectoryConfig:
     hold: stays. circle: radius_m around a centre, in the plane normal to
     normal_W (empty: the insertion direction), one turn per period_s. line:
     back and forth over length_m along direction_W, 1 - cos profile.
+    waypoints: from its start (offset 0) at start_s the tip moves to each
+    :class:`TipWaypoint`'s offset in turn, arriving at its ``at_s`` (times
+    increasing, after start_s), on a straight line with a minimum-jerk profile
+    ``10 x^3 - 15 x^4 + 6 x^5`` (at rest at every waypoint; the same offset twice is
+    a hold), and stays at the last (e.g. a palpation: down, hold, up).
     """
 
     kind: str = "hold"
@@ -75,6 +89,7 @@ class TipTrajectoryConfig:
     direction_W: list[float] = field(default_factory=lambda: [0.0, 1.0, 0.0])
     normal_W: list[float] = field(default_factory=list)
     start_s: float = 0.0
+    waypoints: list[TipWaypoint] = field(default_factory=list)
 
 
 def validate_tip_trajectory_config(tt: TipTrajectoryConfig, where: str = "tip_trajectory") -> None:
@@ -86,6 +101,15 @@ def validate_tip_trajectory_config(tt: TipTrajectoryConfig, where: str = "tip_tr
     vec3(f"{where}.direction_W", tt.direction_W, nonzero=True)
     vec3(f"{where}.normal_W", tt.normal_W, nonzero=True, allow_empty=True)
     nonneg(f"{where}.start_s", tt.start_s)
+    last = tt.start_s
+    for i, w in enumerate(tt.waypoints):
+        if not (is_finite(w.at_s) and w.at_s > last):
+            bad(f"{where}.waypoints[{i}].at_s", w.at_s,
+                f"a time after the previous waypoint's (or start_s): > {last} s")
+        last = w.at_s
+        vec3(f"{where}.waypoints[{i}].offset_m", w.offset_m)
+    if tt.kind == "waypoints" and not tt.waypoints:
+        bad(f"{where}.waypoints", tt.waypoints, "at least one {at_s, offset_m} with kind: waypoints")
 
 
 @dataclass
@@ -155,6 +179,8 @@ def tip_path(tt: TipTrajectoryConfig, p_W_tip0, n_W_insertion, t: float):
     tau = t - tt.start_s
     if tt.kind == "hold" or tau <= 0.0:
         return p0.copy(), np.zeros(3)
+    if tt.kind == "waypoints":
+        return waypoint_path(tt, p0, t)
     w = 2 * np.pi / tt.period_s
     if tt.kind == "line":
         u = _unit(tt.direction_W)
@@ -170,6 +196,27 @@ def tip_path(tt: TipTrajectoryConfig, p_W_tip0, n_W_insertion, t: float):
     p = centre + r * (np.cos(w * tau) * a + np.sin(w * tau) * b)
     v = r * w * (-np.sin(w * tau) * a + np.cos(w * tau) * b)
     return p, v
+
+
+def minimum_jerk(x: float) -> tuple[float, float]:
+    """``s = 10 x^3 - 15 x^4 + 6 x^5`` on [0, 1] and ``ds/dx``: 0 to 1 with zero
+    velocity and acceleration at both ends."""
+    x = min(max(x, 0.0), 1.0)
+    return x ** 3 * (10 - 15 * x + 6 * x * x), 30 * x * x * (1 - x) ** 2
+
+
+def waypoint_path(tt: TipTrajectoryConfig, p0, t: float):
+    """Position and velocity (world) of the ``waypoints`` path at time t: the leg
+    from the previous offset (0 at start_s) to the waypoint whose time is next."""
+    t_prev, o_prev = tt.start_s, np.zeros(3)
+    for w in tt.waypoints:
+        o = np.asarray(w.offset_m, float)
+        if t < w.at_s:
+            T = w.at_s - t_prev
+            s, ds = minimum_jerk((t - t_prev) / T)
+            return p0 + o_prev + s * (o - o_prev), (ds / T) * (o - o_prev)
+        t_prev, o_prev = w.at_s, o
+    return p0 + o_prev, np.zeros(3)
 
 
 def external_force(forces: list[ExternalForceConfig], t: float):
