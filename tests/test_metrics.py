@@ -228,3 +228,75 @@ def test_missing_signal_is_named(run):
     del run["f_tip_W"]
     with pytest.raises(KeyError, match="f_tip_W"):
         M.compute_metrics(run, 1.0, 1.0)
+
+
+# --- the case selector, contact by contact (synthetic signals) -------------------------
+
+def _contact_run():
+    """4 s at 1 kHz; contact A from 1.0 to 2.0 s (a 0.1 s ramp to 1 N at each end),
+    contact B from 3.0 to 3.2 s (0.05 N, below the resolvable force). The case: 2 from
+    1.02 to 1.50, an interruption of 10 ms, 2 again to 2.05; 2 from 3.10 to 3.15 (an early
+    release inside contact B); a false onset at 2.5-2.52."""
+    t = np.round(np.arange(0, 4.0, 1e-3), 9)
+    sig = base_signals(t)
+    mag = np.zeros_like(t)
+    a = (t >= 1.0) & (t < 2.0)
+    mag[a] = np.minimum(1.0, np.minimum((t[a] - 1.0) / 0.1, (2.0 - t[a]) / 0.1)) + 1e-6
+    mag[(t >= 3.0) & (t < 3.2)] = 0.05
+    sig["f_tip_W"] = np.outer(mag, W_DIAG)
+    case = np.ones_like(t)
+    for lo, hi in ((1.02, 1.50), (1.51, 2.05), (2.5, 2.52), (3.10, 3.15)):
+        case[(t >= lo - 1e-9) & (t < hi - 1e-9)] = 2.0
+    sig["case"] = case
+    return sig
+
+
+def test_contact_events_onset_release_wrong_and_chatter():
+    sig = _contact_run()
+    a, b = M.contact_event_metrics(sig)
+    assert a["start_s"] == 1.0 and a["end_s"] == 2.0 and a["peak_N"] == pytest.approx(1.0, abs=1e-5)
+    assert a["onset_delay_s"] == pytest.approx(0.02)
+    assert a["release_delay_s"] == pytest.approx(0.05)
+    # From the resolvable force (0.1 N): reached at 1.01 s (the ramp), left after 1.99 s.
+    assert a["onset_delay_resolved_s"] == pytest.approx(1.02 - 1.01, abs=1.5e-3)
+    assert a["release_delay_resolved_s"] == pytest.approx(2.05 - 1.991, abs=1.5e-3)
+    assert a["wrong_during"] == pytest.approx((20 + 10) / 1000)
+    # after A, to the start of B: 0.05 s of late release + 0.02 s of false onset, of 1 s
+    assert a["wrong_after"] == pytest.approx(0.07)
+    assert a["interruptions"] == 1
+    # B: never at 0.1 N; detected at 3.10, released at 3.15, 0.05 s before its end
+    assert b["onset_delay_s"] == pytest.approx(0.1)
+    assert b["release_delay_s"] == pytest.approx(-0.05)
+    assert b["onset_delay_resolved_s"] is None and b["wrong_during_resolved"] is None
+    assert b["interruptions"] == 0
+
+
+def test_contact_summary_and_wrong_case_fractions():
+    sig = _contact_run()
+    s = M.contact_event_summary(sig)
+    assert s["n_contacts"] == 2 and s["contacts_missed"] == 0
+    assert s["onset_delay_max_s"] == pytest.approx(0.1) and s["release_delay_max_s"] == pytest.approx(0.05)
+    assert s["interruptions"] == 1 and s["false_onsets"] == 1
+    assert s["case_changes"] == 8
+    wrong = (20 + 10 + 50 + 20 + 100 + 50) / 4000  # A's delays, A's gap, late release, false onset, B
+    assert s["wrong_case_fraction"] == pytest.approx(wrong)
+    assert M.wrong_case_fraction(sig) == pytest.approx(wrong)
+    # Resolved: B (0.05 N) and A's ramps below 0.1 N count either way.
+    truth = M.case_truth(sig, resolved_N=0.1)
+    assert set(np.unique(truth)) == {0, 1, 2}
+    keep = truth > 0
+    expected = np.mean(sig["case"][keep] != truth[keep])
+    assert s["wrong_case_resolved_fraction"] == pytest.approx(expected)
+    assert s["wrong_case_resolved_fraction"] < s["wrong_case_fraction"]
+    # A contact never detected: the worst onset is None (a miss is not averaged away).
+    sig["case"] = np.ones_like(sig["case"])
+    s = M.contact_event_summary(sig)
+    assert s["contacts_missed"] == 2 and s["onset_delay_max_s"] is None and s["release_delay_max_s"] is None
+    assert M.case_changes(sig) == 0
+
+
+def test_compute_metrics_carries_the_contact_events(run):
+    sig = _contact_run()
+    m = M.compute_metrics(sig, sim_s=4.0, wall_s=1.0)
+    assert len(m["contact_events"]) == 2 and m["case_changes"] == 8
+    json.dumps(m, allow_nan=False)

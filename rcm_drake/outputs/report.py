@@ -107,6 +107,9 @@ def describe_scenario(s: Scenario) -> list[str]:
     elif tip.kind == "line":
         out.append(f"The instrument tip moves back and forth over {_num(1e3 * tip.length_m)} mm "
                    f"along {_vec(tip.direction_W)}, period {_num(tip.period_s)} s.")
+    elif tip.kind == "waypoints":
+        out.append(f"The instrument tip moves through {len(tip.waypoints)} waypoints (offsets from its "
+                   f"start, minimum-jerk legs), the last at t = {_num(tip.waypoints[-1].at_s)} s.")
     else:
         out.append("The instrument tip holds its start position.")
     ins, env = s.instrument, s.environment
@@ -117,6 +120,12 @@ def describe_scenario(s: Scenario) -> list[str]:
                + f". Instrument: {_num(1e3 * ins.length_m)} mm long, radius "
                f"{_num(1e3 * ins.radius_m)} mm, {_num(1e3 * ins.mass_kg)} g, the RCM at "
                f"eta0 = {_num(ins.eta0)} of its length from the proximal end.")
+    for block in _get(s, "tissue") or []:
+        out.append(f"Tissue {block.name or 'block'}: a compliant hydroelastic box "
+                   f"{_vec([1e3 * x for x in block.size_m])} mm, modulus "
+                   f"{_num(1e-3 * block.hydroelastic_modulus_Pa)} kPa, friction {_num(block.friction)}, "
+                   + ("moving with the patient" if block.moves_with_patient else "fixed")
+                   + "; the tip's force on it comes from Drake's contact.")
     for f in s.external_forces or []:
         mag = math.sqrt(sum(float(x) ** 2 for x in f.force_W))
         out.append(f"A scripted force of {_num(mag)} N ({_vec(f.force_W)} N) acts at the "
@@ -137,7 +146,9 @@ def describe_scenario(s: Scenario) -> list[str]:
     if _get(s, "filter.cutoff_hz") and math.isfinite(s.filter.cutoff_hz):
         extras.append(f"{_num(s.filter.cutoff_hz)} Hz low-pass on the RCM force estimate")
     if _get(s, "selector.dwell_s"):
-        extras.append(f"case-switch dwell {_num(1e3 * s.selector.dwell_s)} ms")
+        extras.append(f"{_num(1e3 * s.selector.dwell_s)} ms dwell on the paper's case criterion")
+    if _get(s, "selector.tip_force_test"):
+        extras.append("a sequential test for a tip force (case 2 while it finds one)")
     if extras:
         out.append("Signal path: " + ", ".join(extras) + ".")
     sup = _get(s, "supervisor")

@@ -43,7 +43,7 @@ import dask
 import numpy as np
 from distributed import Client, LocalCluster, as_completed
 
-from rcm_drake.analysis.metrics import _clean, contact_mask
+from rcm_drake.analysis.metrics import _clean, contact_event_summary, contact_mask
 from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import dump_scenario, load_scenario
 from rcm_drake.studies.sweep.figures import write_report
@@ -92,16 +92,23 @@ def sweep_metrics(signals, scenario) -> dict:
     ``wrong_case_fraction``: fraction of samples whose case is not the true one
     (2 while a scripted tip force acts, else 1); ``wrong_case_informative_fraction``:
     the same over the samples whose lateral force is at least
-    ``estimator.min_lateral_force_N`` (below it gamma_hat says nothing)."""
+    ``estimator.min_lateral_force_N`` (below it gamma_hat says nothing);
+    ``selector.<figure>``: the selector's figures contact by contact, reduced to the
+    worst contact (:func:`rcm_drake.analysis.metrics.contact_event_summary`: onset and
+    release delays, the wrong-case fraction with contacts below 0.1 N counted either
+    way, interruptions, case changes, false onsets)."""
 
     case = np.asarray(signals["case"]).ravel()
     truth = np.where(contact_mask(signals), 2.0, 1.0)
     wrong = case != truth
     informative = (np.asarray(signals["lateral_force"]).ravel()
                    >= scenario.estimator.min_lateral_force_N)
-    return {"wrong_case_fraction": float(wrong.mean()),
-            "wrong_case_informative_fraction":
-                float(wrong[informative].mean()) if informative.any() else None}
+    out = {"wrong_case_fraction": float(wrong.mean()),
+           "wrong_case_informative_fraction":
+               float(wrong[informative].mean()) if informative.any() else None}
+    out.update({f"selector.{k}": v for k, v in contact_event_summary(signals).items()
+                if k != "wrong_case_fraction"})  # that one is the row's own, above
+    return out
 
 
 def classify(metrics: dict, joint_speed: tuple, unstable: UnstableSection) -> tuple[str, str]:
