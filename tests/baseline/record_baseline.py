@@ -5,7 +5,8 @@ Run once on the commit whose behaviour the refactor must keep:
 It writes tests/baseline/figures.json, read by tests/test_baseline.py. With scenario
 names (``record_baseline.py breathing_fr3``) it records only those, into the existing
 file: a scenario added to diagrams/ later gets its entry from the commit that adds it
-(breathing_fr3: the commit that added the FR3).
+(breathing_fr3: the commit that added the FR3; tissue_*: the commit that added
+tissue, issue 20).
 (``noise_std_fresh`` was added later, recorded on ea01044, the last commit with
 the old numpy noise table, whose figures are those of 51ded10.)
 """
@@ -21,7 +22,9 @@ ROOT = HERE.parent.parent
 DURATION = {"fault_sensor_dropout": 4.6, "fault_sensor_saturation": 4.3,
             "fault_tip_collision": 4.3, "fault_nonfinite_burst": 4.3,
             "fault_trocar_jump": 3.0, "breathing_virtual_arm": 7.0,
-            "tip_contact_iiwa": 7.0}
+            "tip_contact_iiwa": 7.0,
+            # the tissue tasks: into the contact (the tip touches at 3.1-3.2 s)
+            "tissue_palpation_iiwa": 3.8, "tissue_slide_iiwa": 3.8, "tissue_retraction_iiwa": 3.8}
 DEFAULT_DURATION = 2.5
 
 
