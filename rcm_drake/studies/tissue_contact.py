@@ -13,6 +13,7 @@ selector's figures contact by contact (:func:`rcm_drake.analysis.metrics.contact
 figure per task, ``tissue_<task>.png`` (true tip force, the selected case and the
 test's decision, the RCM error with and without the contact), for the paper's law.
 """
+import csv
 import json
 import time
 from pathlib import Path
@@ -25,7 +26,8 @@ from rcm_drake.analysis import metrics as M
 from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 
-__all__ = ["TASKS", "LAWS", "run_pair", "pair_metrics", "run_study", "study_markdown", "figure_task"]
+__all__ = ["TASKS", "LAWS", "run_pair", "pair_metrics", "run_study", "study_markdown", "figure_task",
+           "over_seeds", "over_seeds_markdown"]
 
 #: (key, scenario file stem, label)
 TASKS = (
@@ -153,3 +155,44 @@ def figure_task(contact: dict, free: dict, title: str, path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     return Path(path)
+
+
+def over_seeds(results_csv, group_by, metrics) -> list[dict]:
+    """A sweep's rows (results.csv) grouped by the values of ``group_by`` (column
+    names), each metric reduced over the group's seeds to its median and WORST (the
+    largest; a missing value, e.g. a release never detected, makes the worst None) and
+    the number of runs: for targets that must hold in every seed."""
+    with open(results_csv, newline="") as f:
+        rows = list(csv.DictReader(f))
+    groups = {}
+    for r in rows:
+        groups.setdefault(tuple(r[k] for k in group_by), []).append(r)
+    out = []
+    for key, members in groups.items():
+        entry = dict(zip(group_by, key), runs=len(members),
+                     ok=sum(r["status"] == "ok" for r in members))
+        for m in metrics:
+            values = [r.get(m, "") for r in members]
+            numbers = [float(v) for v in values if v not in ("", None)]
+            entry[m] = {"median": float(np.median(numbers)) if numbers else None,
+                        "worst": (max(numbers) if numbers and len(numbers) == len(values) else None)}
+        out.append(entry)
+    return out
+
+
+def over_seeds_markdown(results_csv, group_by, metrics, labels=None) -> str:
+    """:func:`over_seeds` as a markdown table: median / worst per metric."""
+    labels = labels or {}
+    head = [labels.get(k, k) for k in group_by] + ["runs (ok)"] + [labels.get(m, m) for m in metrics]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for e in over_seeds(results_csv, group_by, metrics):
+        cells = [e[k] for k in group_by] + [f"{e['runs']} ({e['ok']})"]
+        for m in metrics:
+            md, worst = e[m]["median"], e[m]["worst"]
+            cells.append(f"{_fmt(md)} / {_fmt(worst) if worst is not None else 'none (some run: no value)'}")
+        lines.append("| " + " | ".join(str(c) for c in cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _fmt(v) -> str:
+    return "-" if v is None else f"{v:.4g}"
