@@ -328,3 +328,12 @@ def test_without_the_test_the_criterion_alone_keeps_its_case_where_uninformative
     assert _step(sel, ctx, 0.25, lateral=big)[0] == 1
     assert _step(sel, ctx, 0.9, lateral=big)[0] == 2
     assert _step(sel, ctx, 0.25, lateral=0.0)[0] == 2  # no information: kept
+
+
+def test_criterion_range_follows_eta_and_never_drops_below_min_lateral_force():
+    sel = GammaCaseSelector(SelectorConfig(), tip_force_covariance_W=SIGMA, min_lateral_force_N=0.05)
+    k = 4.0 * 0.012 / 0.08
+    assert sel.gamma_min_force(0.25) == pytest.approx(k * 0.75)
+    assert sel.gamma_min_force(0.5) == pytest.approx(k * 0.5)
+    assert sel.gamma_min_force(0.99) == 0.05  # the estimator's floor
+    assert GammaCaseSelector(SelectorConfig()).gamma_min_force(0.25) == 0.05  # an ideal sensor

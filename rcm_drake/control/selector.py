@@ -287,7 +287,8 @@ class GammaCaseSelector(LeafSystem):
         self.gamma_sigma_N = lateral_std(cov, d_ins0_W)
         self.gamma_min_force_N = gamma_informative_force(
             self.gamma_sigma_N, eta0, p.tolerance, p.hysteresis, p.gamma_snr, self._min_lat)
-        self._gamma_k = self.gamma_min_force_N / max(1.0 - eta0, 1e-9) if self.gamma_sigma_N > 0 else 0.0
+        # gamma_min_force(eta) = max(min_lateral_force_N, k (1 - eta))
+        self._gamma_k = p.gamma_snr * self.gamma_sigma_N / (p.tolerance - 0.5 * p.hysteresis)
 
         self.gamma_hat_input = self.DeclareVectorInputPort("gamma_hat", 1)
         self.eta_input = self.DeclareVectorInputPort("eta", 1)
@@ -321,8 +322,6 @@ class GammaCaseSelector(LeafSystem):
     # -- logic --------------------------------------------------------------
     def gamma_min_force(self, eta: float) -> float:
         """:func:`gamma_informative_force` at this eta (N)."""
-        if self._gamma_k == 0.0:
-            return self._min_lat
         return max(self._min_lat, self._gamma_k * (1.0 - eta))
 
     def next_case(self, case: int, gamma_hat: float, eta: float, lateral_force: float,
