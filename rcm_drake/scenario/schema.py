@@ -3,7 +3,7 @@
 
 A Scenario is the station's config (:class:`~rcm_drake.plant.station.StationConfig`:
 its keys ``robot``, ``robot_source``, ``plant``, ``instrument``, ``environment``,
-``servo``, ``port``) extended with the run's own keys (``duration_s``,
+``servo``, ``port``, ``tissue``, ``tip_contact``) extended with the run's own keys (``duration_s``,
 ``control_period_s``, ``controller``) and one field per component, each a config
 class that lives in the component's module with its defaults and its
 ``validate_*_config`` (docs/conventions.md, "Config types").
@@ -316,7 +316,7 @@ def validate_scenario(s: Scenario) -> None:
     """Check every range; raise one ScenarioError naming field and allowed values.
     Each component checks its own config; what links two of them is checked here."""
 
-    validate_station_config(s)  # robot, robot_source, plant, instrument, environment, servo, port
+    validate_station_config(s)  # robot, robot_source, plant, instrument, environment, servo, port, tissue
     check_law_settings(resolve_law(s.controller), s)  # the law, and its own settings
     positive("duration_s", s.duration_s)
     in_range("control_period_s", s.control_period_s, 0.0, 0.01, "s", open_lo=True)
