@@ -16,6 +16,7 @@ import io
 import math
 import shutil
 import tempfile
+import types
 import typing
 from pathlib import Path
 
@@ -100,6 +101,8 @@ def wrong_values(tp):
     if typing.get_origin(tp) is list:
         inner = typing.get_args(tp)[0]
         return [None, 5, "abc", {"x": 1}, [wrong_values(inner)[-1]]]
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):  # e.g. robot: a name or a file
+        return [None, 5, [1, 2], True]  # wrong for every member (a string or a mapping)
     return [5, "abc", [1, 2], True]  # a mapping
 
 
@@ -192,7 +195,7 @@ def mutations(draw):
             if isinstance(k, int):
                 node = node[k]
             else:
-                if not isinstance(node.get(k), dict):
+                if not isinstance(node.get(k), (dict, list)):
                     node[k] = {}
                 node = node[k]
         node[key] = draw(st.sampled_from([1.0, "x", [1], {"y": 2}]))
