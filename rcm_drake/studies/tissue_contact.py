@@ -27,7 +27,7 @@ from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 
 __all__ = ["TASKS", "LAWS", "run_pair", "pair_metrics", "run_study", "study_markdown", "figure_task",
-           "over_seeds", "over_seeds_markdown"]
+           "over_seeds", "over_seeds_markdown", "selector_targets_figure"]
 
 #: (key, scenario file stem, label)
 TASKS = (
@@ -196,3 +196,81 @@ def over_seeds_markdown(results_csv, group_by, metrics, labels=None) -> str:
 
 def _fmt(v) -> str:
     return "-" if v is None else f"{v:.4g}"
+
+
+#: The selector's studies (diagrams/sweeps/) and how their rows are told apart.
+TARGET_SWEEPS = (
+    ("contact_force_noise", ("external_forces", "sensor.noise_scale")),
+    ("noise_monte_carlo", ("sensor.noise_scale",)),
+    ("tissue_palpation_mc", ("sensor.noise_scale",)),
+    ("tissue_slide_mc", ("sensor.noise_scale",)),
+    ("tissue_retraction_mc", ("sensor.noise_scale",)),
+)
+
+
+def _nan(v) -> float:
+    return np.nan if v is None else float(v)
+
+
+def _label(name, entry):
+    noise = float(entry["sensor.noise_scale"])
+    if name == "contact_force_noise":
+        force = json.loads(entry["external_forces"])[0]["force_W"][1]
+        return f"{force:g} N", noise
+    if name == "noise_monte_carlo":
+        return "2 N", noise
+    return name.split("_")[1], noise
+
+
+def selector_targets_figure(sweeps_dir, path) -> Path:
+    """The issue's targets against the studies' worst seed: wrong-case fraction (any
+    contact; and with contacts under 0.1 N counted either way), onset and release delay
+    (from the first and last sample with any tip force), per contact and noise level
+    (1 and 3 x Gamma), from each sweep's results.csv under ``sweeps_dir``."""
+    metrics = ("wrong_case_fraction", "selector.wrong_case_resolved_fraction",
+               "selector.onset_delay_max_s", "selector.release_delay_max_s")
+    bars = {1.0: [], 3.0: []}
+    for name, keys in TARGET_SWEEPS:
+        csv_path = Path(sweeps_dir) / name / "results.csv"
+        if not csv_path.exists():
+            continue
+        for e in over_seeds(csv_path, list(keys), list(metrics)):
+            label, noise = _label(name, e)
+            if noise in bars:
+                bars[noise].append((label, {m: e[m]["worst"] for m in metrics}))
+    for rows in bars.values():  # scripted contacts by force, then the tissue tasks
+        rows.sort(key=lambda r: (0, float(r[0][:-2])) if r[0].endswith(" N") else (1, 0.0))
+    fig = Figure(figsize=(10.0, 6.5))
+    FigureCanvasAgg(fig)
+    ax = fig.subplots(2, 2)
+    for col, noise in enumerate((1.0, 3.0)):
+        rows = bars[noise]
+        x = np.arange(len(rows))
+        labels = [r[0] for r in rows]
+        wrong = [100 * _nan(r[1]["wrong_case_fraction"]) for r in rows]
+        resolved = [100 * _nan(r[1]["selector.wrong_case_resolved_fraction"]) for r in rows]
+        a = ax[0, col]
+        a.bar(x - 0.2, wrong, 0.4, label="any contact counts")
+        a.bar(x + 0.2, resolved, 0.4, label="contacts under 0.1 N: either case")
+        a.axhline(0.5 if noise == 1.0 else 2.0, color="C3", ls="--", lw=1, label="target")
+        a.set_xticks(x, labels)
+        a.set_ylabel("wrong case, worst of 20 seeds [%]")
+        a.set_title(f"{noise:g} x Gamma noise", fontsize=10)
+        a.legend(fontsize=7)
+        b = ax[1, col]
+        onset = [1e3 * _nan(r[1]["selector.onset_delay_max_s"]) for r in rows]
+        release = [1e3 * _nan(r[1]["selector.release_delay_max_s"]) for r in rows]
+        b.bar(x - 0.2, onset, 0.4, label="onset (from the first touch)")
+        b.bar(x + 0.2, release, 0.4, label="release (from the force's end; < 0: before it)")
+        if noise == 1.0:
+            b.axhline(50, color="C3", ls="--", lw=1, label="targets: onset 50, release 150 ms")
+            b.axhline(150, color="C3", ls=":", lw=1)
+        b.axhline(0, color="k", lw=0.5)
+        b.set_xticks(x, labels)
+        b.set_ylabel("delay, worst of 20 seeds [ms]")
+        b.legend(fontsize=7)
+    fig.suptitle("Case selector: scripted contacts (0.5-3 N) and tissue contacts, breathing 2 cm p-p, "
+                 "tare, 20 Hz low-pass", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return Path(path)
