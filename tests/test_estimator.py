@@ -16,10 +16,11 @@ from hypothesis import strategies as st
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce, MultibodyPlant
 
-from rcm_drake.control.estimator import EstimatorConfig, RcmForceEstimator
+from rcm_drake.control.estimator import EstimatorConfig, RcmForceEstimator, tip_force_noise_covariance
 from rcm_drake.plant import names
 from rcm_drake.plant.robots import ROBOTS
 from rcm_drake.plant.station import StationConfig, add_surgical_setup, make_control_plant
+from rcm_drake.sensing.sensor_model import SensorConfig, reading_noise_std
 
 CFG = StationConfig()
 L = CFG.instrument.length_m
@@ -359,3 +360,26 @@ def test_other_robots_recover_force_while_accelerating(robot):
     out, _ = evaluate(est, reading, q, v, vdot, eta)
     np.testing.assert_allclose(out["f_rcm_case1_W"], f_rcm + f_ins, atol=1e-9)
     np.testing.assert_allclose(perp(d, out["f_rcm_case2_W"]), perp(d, f_rcm), atol=1e-9)
+
+
+def test_tip_force_noise_covariance_is_that_of_the_estimate_under_noisy_readings(estimator):
+    """The covariance the selector's test assumes: the estimator's own case-2 tip force
+    computed from readings with independent noise of the given std per axis has that
+    covariance (Monte Carlo over 3000 readings at a pose, within sampling error)."""
+    sensor = SensorConfig(enabled=True, noise_scale=3.0)
+    std = reading_noise_std(sensor)
+    res = np.array(sensor.resolution)
+    np.testing.assert_allclose(std, np.sqrt((3.0 * np.array(sensor.noise_std)) ** 2 + res ** 2 / 12))
+    assert np.all(reading_noise_std(SensorConfig()) == 0.0)  # an ideal sensor
+    q, eta = Q_NOM, 0.3
+    C = tip_force_noise_covariance(estimator, q, eta, std)
+    rng = np.random.default_rng(2)
+    base = rng.normal(size=6)  # any reading: the estimate is affine in it
+    samples = np.array([estimator.estimate_at_rest(q, base + std * rng.normal(size=6), eta)["f_ins_case2_W"]
+                        for _ in range(3000)])
+    S = np.cov(samples.T)
+    # each variance within 10 % (3000 samples: about 2.6 % standard error), and the
+    # correlations alike
+    np.testing.assert_allclose(np.diag(S), np.diag(C), rtol=0.10)
+    np.testing.assert_allclose(S / np.sqrt(np.outer(np.diag(C), np.diag(C))),
+                               C / np.sqrt(np.outer(np.diag(C), np.diag(C))), atol=0.08)
