@@ -170,3 +170,31 @@ def test_closed_loop_palpation_end_to_end():
     assert event["interruptions"] == 0 and event["wrong_after"] == 0.0
     assert r.metrics["contact_events"][0]["start_s"] == event["start_s"]
     assert M.case_changes(sig) == 2
+
+
+def test_several_blocks_fixed_and_moving_with_the_patient():
+    """Two blocks: one welded to the world at a world position, one carried by the trocar
+    (placed relative to the port); they do not collide with each other, the tip collides
+    with both, the arm with neither of its own parts; the control plant carries their
+    mass too (the trocar servo's inverse dynamics)."""
+    cfg = StationConfig(tissue=[
+        TissueConfig(name="liver", relative_to="world", position_m=[0.6, 0.1, 0.2]),
+        TissueConfig(name="bowel", relative_to="port", position_m=[0.0, 0.0, -0.2], moves_with_patient=True,
+                     size_m=[0.05, 0.04, 0.02], density_kg_m3=1050.0)])
+    station = RcmStation(cfg)
+    plant, inspector = station.plant, station.scene_graph.model_inspector()
+    liver, bowel = (plant.GetBodyByName(n, plant.GetModelInstanceByName(names.TISSUE)) for n in ("liver", "bowel"))
+    joints = {plant.get_joint(j).child_body().name(): plant.get_joint(j) for j in plant.GetJointIndices()}
+    assert joints["liver"].parent_body().index() == plant.world_body().index()
+    assert joints["bowel"].parent_body().name() == names.TROCAR
+    ctx = plant.CreateDefaultContext()
+    p_WT, _, _, _ = port_geometry(cfg)
+    np.testing.assert_allclose(plant.EvalBodyPoseInWorld(ctx, liver).translation(), [0.6, 0.1, 0.2 - 0.015])
+    np.testing.assert_allclose(plant.EvalBodyPoseInWorld(ctx, bowel).translation(), p_WT + [0, 0, -0.2 - 0.01])
+    assert bowel.default_mass() == pytest.approx(1050.0 * 0.05 * 0.04 * 0.02)
+    (g_liver,), (g_bowel,) = (plant.GetCollisionGeometriesForBody(b) for b in (liver, bowel))
+    (g_tip,) = plant.GetCollisionGeometriesForBody(plant.GetBodyByName(names.SHAFT))
+    assert inspector.CollisionFiltered(g_liver, g_bowel)
+    assert not inspector.CollisionFiltered(g_tip, g_liver) and not inspector.CollisionFiltered(g_tip, g_bowel)
+    control = station.control_plant
+    assert control.GetBodyByName("bowel").default_mass() == bowel.default_mass()
