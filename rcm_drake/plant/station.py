@@ -17,6 +17,10 @@ Physics (all Drake's MultibodyPlant, discrete, 1 ms by default):
 * the abdominal wall (:class:`rcm_drake.plant.abdominal_wall.AbdominalWall`) couples
   trocar and shaft with a lateral spring-damper on the plant's
   applied-spatial-force port.
+* tissue (scenario key ``tissue``, :mod:`rcm_drake.plant.tissue`): compliant
+  hydroelastic blocks, fixed or carried by the trocar, and a collision sphere at the
+  tip; the true tip force (``tip_force_W``) is the scripted one plus Drake's contact
+  force on the shaft.
 * robot and trocar are servoed by computed torque from Drake's C++
   ``InverseDynamics`` (gravity and Coriolis compensation, including the
   payload, plus a stiff, critically damped PD on every joint) on a control
