@@ -122,7 +122,13 @@ OUT_OF_RANGE = {
     "instrument.eta0": [0.0, 1.0, 1.5, 0.7],
     "environment.K_env": [[500.0, -1.0, 500.0], [0.0, 0.0, 0.0], [1.0, 2.0]],
     "environment.B_env": [[-1.0, 0.0, 0.0]], "environment.seal_damping": [-1.0],
-    "servo.kp": [0.0], "servo.kd": [-5.0],
+    "servo.kp": [0.0], "servo.kd": [-5.0], "servo.delay_s": [-0.001, 0.0015, 0.5],
+    "servo.viscous_friction": [-1.0], "servo.coulomb_friction": [-0.1],
+    "servo.coulomb_velocity_rad_s": [0.0],
+    "controller_inputs.servo_model": ["", "no_such_servo_model.yaml"],
+    "controller_inputs.servo_excitation.amplitude_rad": [0.0, 0.5],
+    "controller_inputs.servo_excitation.ramp_s": [0.0],
+    "controller_inputs.servo_excitation.max_delay_s": [-0.01, 1.0],
     "port.trocar_position_W": [[1.0, 2.0]], "port.insertion_direction_W": [[0.0, 0.0, 0.0]],
     "gains.K_ins": [[1.0, -1.0, 1.0], [1.0, 2.0]], "gains.K_adm": [0.0, -0.1],
     "gains.null_space_gain": [-1.0], "gains.K_rcm": [0.0],
@@ -189,7 +195,7 @@ def mutations(draw):
             if isinstance(k, int):
                 node = node[k]
             else:
-                if not isinstance(node.get(k), dict):
+                if not isinstance(node.get(k), (dict, list)):
                     node[k] = {}
                 node = node[k]
         node[key] = draw(st.sampled_from([1.0, "x", [1], {"y": 2}]))

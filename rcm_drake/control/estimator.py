@@ -22,7 +22,8 @@ from rcm_drake.core.per_step import all_finite, declare_part_ports, declare_plan
 from rcm_drake.plant import names
 
 __all__ = ["EstimatorConfig", "validate_estimator_config", "RcmForceEstimator", "ESTIMATE_PARTS",
-           "ESTIMATE_LAYOUT", "ESTIMATE_SIZE", "payload_body_indices", "robot_velocity_columns"]
+           "ESTIMATE_LAYOUT", "ESTIMATE_SIZE", "payload_body_indices", "robot_velocity_columns",
+           "tip_force_noise_covariance"]
 
 #: The estimate, part by part: output port name -> size. Each part is an output
 #: port and a discrete-state group (its last finite value).
@@ -118,8 +119,10 @@ class RcmForceEstimator(LeafSystem):
     (the start-up tare's result); ``gravity`` the world gravity (m/s^2) for the
     payload's weight; ``payload_mass_kg``, ``payload_com_S`` (3, in S): the payload's
     mass and centre of mass to use instead of the model's (e.g. identified,
-    rcm_drake.sensing.payload_identification; None: the model's; the rotational
-    inertia about the centre of mass stays the model's);
+    rcm_drake.sensing.payload_identification; None: the model's);
+    ``payload_inertia_cm_S`` (3 x 3, kg m^2, about the centre of mass, in S): the
+    rotational inertia to use (None: the model's; its effect on the RCM force
+    estimate: rcm_drake.studies.payload_inertia);
     ``sampled_inputs_time_step``: 0 uses ``robot_state`` as given.
     Set it to the plant's time step h when ``ft_wrench_S`` and ``robot_acceleration``
     come from a discrete MultibodyPlant's SAMPLED output ports (Drake's default):
@@ -179,6 +182,7 @@ class RcmForceEstimator(LeafSystem):
         sampled_inputs_time_step: float = 0.0,
         payload_mass_kg: float | None = None,
         payload_com_S=None,
+        payload_inertia_cm_S=None,
     ):
         super().__init__()
         self.config = config if config is not None else EstimatorConfig()
@@ -224,16 +228,27 @@ class RcmForceEstimator(LeafSystem):
         self.payload_mass = float(M_SSo_S.get_mass())
         self.p_SScm = np.array(M_SSo_S.get_com()).copy()
         I_SSo_S = M_SSo_S.CalcRotationalInertia().CopyToFullMatrix3().copy()
-        if payload_mass_kg is not None or payload_com_S is not None:
+        if payload_inertia_cm_S is not None:
+            payload_inertia_cm_S = np.asarray(payload_inertia_cm_S, dtype=float)
+            if payload_inertia_cm_S.shape != (3, 3) or not np.all(np.isfinite(payload_inertia_cm_S)):
+                raise ValueError("payload_inertia_cm_S must be None (the model's) or a finite 3 x 3 "
+                                 f"matrix, got {payload_inertia_cm_S!r}")
+        if payload_mass_kg is not None or payload_com_S is not None or payload_inertia_cm_S is not None:
             # A given payload (e.g. identified): the model's inertia about its centre
-            # of mass, moved to the given one.
+            # of mass (or the given one), moved to the given centre of mass.
             I_cm = I_SSo_S - _steiner(self.payload_mass, self.p_SScm)
+            if payload_inertia_cm_S is not None:
+                I_cm = payload_inertia_cm_S.copy()
             if payload_mass_kg is not None:
                 self.payload_mass = float(payload_mass_kg)
             if payload_com_S is not None:
                 self.p_SScm = payload_com_S.copy()
             I_SSo_S = I_cm + _steiner(self.payload_mass, self.p_SScm)
+        #: the payload's rotational inertia about its centre of mass, in S (kg m^2)
+        self.payload_inertia_cm_S = I_SSo_S - _steiner(self.payload_mass, self.p_SScm)
         self._tare = tare.copy()
+        #: the F/T offset subtracted from the reading (6, [torque; force], S)
+        self.tare = self._tare.copy()
         self._tare_list = self._tare.tolist()
         self._has_tare = bool(np.any(self._tare != 0.0))
         g_W = gravity.copy()
@@ -374,6 +389,32 @@ class RcmForceEstimator(LeafSystem):
         R = np.array(R_WS)
         return R @ np.array(f), R @ np.array(m), self._S.CalcPoseInWorld(plant_context)
 
+    def estimate_at_rest(self, q, reading_S, eta) -> dict:
+        """The estimate's parts (name -> array, :data:`ESTIMATE_PARTS`) for the robot
+        at rest at joint angles ``q`` (v = vdot = 0), the raw reading ``reading_S``
+        and ``eta``: the block's own computation, on a plant context of its own."""
+        plant_context = self._plant.CreateDefaultContext()
+        zeros = np.zeros(self._nv)
+        self._plant.SetPositionsAndVelocities(plant_context, self._robot,
+                                              np.concatenate([np.asarray(q, float), zeros]))
+        r = (np.asarray(reading_S, dtype=float) - self._tare).tolist()
+        out = self._estimate_from(plant_context, zeros, zeros, r, float(eta))
+        if out is None:
+            raise ValueError("the estimate is not finite at this pose / eta")
+        return {name: np.array(out[sl]) for name, sl in _part_slices().items()}
+
+    def tip_force_sensitivity(self, q, eta) -> np.ndarray:
+        """``M = d f_ins_case2_W / d reading`` (3 x 6) at rest at ``q`` and ``eta``: the
+        case-2 tip-force estimate is linear in the reading (at a given pose), so
+        the columns are the estimate's changes for unit changes of each axis."""
+        base = self.estimate_at_rest(q, self._tare, eta)["f_ins_case2_W"]
+        M = np.empty((3, 6))
+        for j in range(6):
+            r = self._tare.copy()
+            r[j] += 1.0
+            M[:, j] = self.estimate_at_rest(q, r, eta)["f_ins_case2_W"] - base
+        return M
+
     def _estimate(self, context):
         """The estimate (list of _N floats, the parts of ESTIMATE_PARTS in order)
         from the current inputs; None when an input or the result is non-finite."""
@@ -436,6 +477,18 @@ class RcmForceEstimator(LeafSystem):
         if estimate[_N] == 0.0:  # else the state (the last finite estimate) is kept
             for group, sl in self._held:
                 discrete_state.set_value(group, estimate[sl])
+
+
+def tip_force_noise_covariance(estimator: RcmForceEstimator, q, eta, reading_std_S) -> np.ndarray:
+    """Covariance (3 x 3, N^2, world) of the case-2 tip-force estimate
+    ``f_ins_case2_W`` from independent reading errors of standard deviation
+    ``reading_std_S`` (6, ``[torque; force]`` in S, e.g.
+    rcm_drake.sensing.sensor_model.reading_noise_std), at rest at ``q`` and ``eta``:
+    ``M diag(std^2) M^T`` with M the estimator's sensitivity
+    (:meth:`RcmForceEstimator.tip_force_sensitivity`)."""
+    M = estimator.tip_force_sensitivity(q, eta)
+    std = np.asarray(reading_std_S, dtype=float).reshape(6)
+    return (M * std ** 2) @ M.T
 
 
 def _part_slices() -> dict:

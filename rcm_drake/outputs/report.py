@@ -107,6 +107,9 @@ def describe_scenario(s: Scenario) -> list[str]:
     elif tip.kind == "line":
         out.append(f"The instrument tip moves back and forth over {_num(1e3 * tip.length_m)} mm "
                    f"along {_vec(tip.direction_W)}, period {_num(tip.period_s)} s.")
+    elif tip.kind == "waypoints":
+        out.append(f"The instrument tip moves through {len(tip.waypoints)} waypoints (offsets from its "
+                   f"start, minimum-jerk legs), the last at t = {_num(tip.waypoints[-1].at_s)} s.")
     else:
         out.append("The instrument tip holds its start position.")
     ins, env = s.instrument, s.environment
@@ -117,6 +120,12 @@ def describe_scenario(s: Scenario) -> list[str]:
                + f". Instrument: {_num(1e3 * ins.length_m)} mm long, radius "
                f"{_num(1e3 * ins.radius_m)} mm, {_num(1e3 * ins.mass_kg)} g, the RCM at "
                f"eta0 = {_num(ins.eta0)} of its length from the proximal end.")
+    for block in _get(s, "tissue") or []:
+        out.append(f"Tissue {block.name or 'block'}: a compliant hydroelastic box "
+                   f"{_vec([1e3 * x for x in block.size_m])} mm, modulus "
+                   f"{_num(1e-3 * block.hydroelastic_modulus_Pa)} kPa, friction {_num(block.friction)}, "
+                   + ("moving with the patient" if block.moves_with_patient else "fixed")
+                   + "; the tip's force on it comes from Drake's contact.")
     for f in s.external_forces or []:
         mag = math.sqrt(sum(float(x) ** 2 for x in f.force_W))
         out.append(f"A scripted force of {_num(mag)} N ({_vec(f.force_W)} N) acts at the "
@@ -137,7 +146,9 @@ def describe_scenario(s: Scenario) -> list[str]:
     if _get(s, "filter.cutoff_hz") and math.isfinite(s.filter.cutoff_hz):
         extras.append(f"{_num(s.filter.cutoff_hz)} Hz low-pass on the RCM force estimate")
     if _get(s, "selector.dwell_s"):
-        extras.append(f"case-switch dwell {_num(1e3 * s.selector.dwell_s)} ms")
+        extras.append(f"{_num(1e3 * s.selector.dwell_s)} ms dwell on the paper's case criterion")
+    if _get(s, "selector.tip_force_test"):
+        extras.append("a sequential test for a tip force (case 2 while it finds one)")
     if extras:
         out.append("Signal path: " + ", ".join(extras) + ".")
     sup = _get(s, "supervisor")
@@ -179,10 +190,53 @@ SCALAR_METRICS = {
 }
 #: Mappings of single numbers: key -> (what, unit).
 GROUP_METRICS = {
+    "inputs": ("what the controller had (measured, or the ideal choices listed)", ""),
     "eta": ("eta: the RCM point's place along the shaft (0 at x_ee, 1 at x_ins)", "-"),
     "contact": ("scripted tip contact", ""),
 }
 SKIP_METRICS = {"events", "t_start_s", "t_end_s", "non_finite_signals"}
+
+
+ACCELERATION_WORDS = {
+    "servo": "derived from the controller's own commands through a model of the joint servo",
+    "command": "the command's own acceleration",
+    "velocity": "a filtered difference of the measured velocity",
+    "true": "the plant's true accelerations",
+}
+
+
+def describe_inputs(record: dict | None) -> str | None:
+    """The controller's inputs (metrics.json ``inputs``) as one sentence."""
+    if not record:
+        return None
+    if record.get("mode") == "measured":
+        joints = ("measured joint signals (quantised positions, the driver's filtered "
+                  "velocity), accelerations " + ACCELERATION_WORDS.get(record.get("acceleration"),
+                                                                    str(record.get("acceleration"))))
+    else:
+        joints = "the plant's TRUE joint state and accelerations (controller_inputs.mode: ideal"
+        joints += f", over LCM from {record['truth_channel']})" if record.get("truth_channel") else ")"
+    payload = ("the payload identified from static poses" if record.get("payload") == "identified"
+               else "the simulated payload exactly (payload.source: model)")
+    ft = "the F/T sensor model's readings" if record.get("ft_sensor") == "model" else "noise-free F/T readings"
+    text = f"Controller inputs: {joints}; {ft}; {payload}"
+    tracker = record.get("tracker")
+    if tracker:
+        text += ("; a trocar tracker with latency {} s, position noise {} m per frame, frame "
+                 "period {} s{}").format(_num(tracker.get("latency_s")), _num(tracker.get("position_noise_m")),
+                                         _num(tracker.get("frame_period_s")),
+                                         " (perfect)" if tracker.get("perfect") else "")
+    return text + "."
+
+
+def inputs_badge(record: dict | None) -> str:
+    """The badge of a run that used anything ideal or an oracle (empty otherwise)."""
+    if not record or not record.get("ideal"):
+        return ""
+    items = "".join(f"<li>{html.escape(x)}</li>" for x in record["ideal"])
+    return ('<div class="badge-ideal" id="ideal-inputs"><strong>Ideal or oracle inputs</strong>: '
+            "this run's controller had more than a real robot and sensor give:"
+            f"<ul>{items}</ul></div>")
 
 
 def unit_of(key: str) -> str:
@@ -298,6 +352,8 @@ figure { margin: 10px 0 18px; } figure img { max-width: 100%; border: 1px solid 
 .glance .u { font-size: 13px; font-weight: 400; color: #555; } .glance .k { font-size: 12.5px; color: #555; }
 .figures { display: grid; grid-template-columns: repeat(auto-fill, minmax(480px, 1fr)); gap: 14px; }
 .figures figure { margin: 0; }
+.badge-ideal { background: #fff4e5; border: 2px solid #c25e00; border-radius: 8px; color: #6b3400;
+  padding: 6px 12px; margin: 8px 0; } .badge-ideal ul { margin: 4px 0 0; }
 ul.scenario li { margin: 3px 0; }
 img.diagram { width: 100%; max-height: 640px; object-fit: contain; }
 .ok { color: #17703a; } .failed, .unstable { color: #b3261e; font-weight: 600; }
@@ -364,11 +420,15 @@ def write_run_report(out_dir: Path, scenario: Scenario, metrics: dict | None = N
         parts.append('<p class="note">No replay in this run (output.replay: false or '
                      "--no-replay).</p>")
 
+    parts.append(inputs_badge(metrics.get("inputs")))
     parts.append(at_a_glance(metrics))
     parts.append("<h2>Scenario</h2>")
+    sentences = describe_scenario(scenario)
+    inputs = describe_inputs(metrics.get("inputs"))
+    if inputs:
+        sentences.append(inputs)
     parts.append('<ul class="scenario">' + "".join(
-        f"<li>{html.escape(sentence)}</li>" for sentence in describe_scenario(scenario))
-        + "</ul>")
+        f"<li>{html.escape(sentence)}</li>" for sentence in sentences) + "</ul>")
     parts.append('<p class="note">Reproduce: <code>rcm-drake run scenario.yaml --out DIR'
                  "</code> (the scenario as resolved, every default written out).</p>")
 

@@ -23,6 +23,7 @@ from rcm_drake.scenario.trajectories import force_trajectory, tip_trajectory, tr
 from rcm_drake.sensing.sensor_model import FtSensorModel
 from rcm_drake.sensing.trocar_tracker import TrocarTracker
 from rcm_drake.sim.controller import RcmController
+from rcm_drake.sim.identification import servo_model_for
 from rcm_drake.sim.live_view import add_live_view
 
 
@@ -39,6 +40,9 @@ class ClosedLoop:
     #: random state of one random system (the sensor model's noise, a tracker's)
     #: from its own config's seed (see seed_context); empty without one.
     initializers: list = field(default_factory=list)
+    #: The servo model of the controller's derived accelerations (a ServoModel: the
+    #: start-up identification's, the nominal one or the file's); None without one.
+    servo_model: object = None
 
 
 def seed_context(system, root_context: Context, seed: int) -> None:
@@ -63,6 +67,10 @@ LOGGED = {
     "robot_acceleration": ("station", "robot_acceleration"),
     "f_rcm_hat_W": ("controller", "f_rcm_hat_W"),
     "case": ("controller", "case"),
+    "gamma_case": ("controller", "gamma_case"),
+    "tip_force_present": ("controller", "tip_force_present"),
+    "onset_cusum": ("controller", "onset_cusum"),
+    "release_cusum": ("controller", "release_cusum"),
     "f_ins_hat_W": ("controller", "f_ins_case2_W"),
     "f_rcm_case1_W": ("controller", "f_rcm_case1_W"),
     "f_rcm_case2_W": ("controller", "f_rcm_case2_W"),
@@ -113,9 +121,15 @@ def build_closed_loop(scenario: Scenario, log: bool = True, meshcat=None) -> Clo
     ``meshcat``, also the live view (:mod:`rcm_drake.sim.live_view`)."""
     s = scenario
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", RcmStation(station_config(s)))
+    station = RcmStation(station_config(s))
+    # The servo model of the controller's inputs (measured, servo method): with
+    # servo_model: identified, the start-up identification on the station (in a
+    # context of its own, before the loop).
+    servo_model = servo_model_for(s.controller_inputs, s.control_period_s, station)
+    builder.AddNamedSystem("station", station)
     controller = builder.AddSystem(RcmController(s, station))
-    inputs = wire_controller_inputs(builder, station, controller, s.controller_inputs, s.control_period_s)
+    inputs = wire_controller_inputs(builder, station, controller, s.controller_inputs, s.control_period_s,
+                                    servo_model=servo_model)
     sensor = None
     if s.sensor.enabled:
         # The sensor's imperfections sit between the plant and the controller.
@@ -172,7 +186,7 @@ def build_closed_loop(scenario: Scenario, log: bool = True, meshcat=None) -> Clo
     diagram = builder.Build()
     diagram.set_name(f"rcm_closed_loop_{robot_label(s.robot)}_{s.controller}")
     return ClosedLoop(diagram=diagram, station=station, blocks=blocks,
-                      loggers=loggers, scenario=s, initializers=initializers)
+                      loggers=loggers, scenario=s, initializers=initializers, servo_model=servo_model)
 
 
 def build_plant_only(scenario: Scenario) -> ClosedLoop:

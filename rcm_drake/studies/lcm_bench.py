@@ -92,8 +92,13 @@ def compare_runs(a: dict, b: dict) -> dict:
     return out
 
 
+#: The servo model of these tables' measured runs: the station's own (exact), as when
+#: docs/lcm.md's figures were made; the identified one is docs/servo_identification.md's.
+SERVO_MODEL = "controller_inputs.servo_model=nominal"
+
+
 def _scenario(name, *overrides):
-    return load_scenario(DIAGRAMS_DIR / f"{name}.yaml", overrides=list(overrides))
+    return load_scenario(DIAGRAMS_DIR / f"{name}.yaml", overrides=[SERVO_MODEL, *overrides])
 
 
 def _run(scenario, via_lcm):
@@ -168,7 +173,8 @@ def lcm_bench(out_dir=None, quick: bool = False) -> dict:
     for label, period, via in wirings:
         for inputs in ("measured",) if quick else ("ideal", "measured"):
             # ideal: the model's payload, the bias removed by the start-up tare (today's practice)
-            extra = ["payload.source=identified"] if inputs == "measured" else ["estimator.tare_s=0.1"]
+            extra = (["payload.source=identified"] if inputs == "measured"
+                     else ["payload.source=model", "estimator.tare_s=0.1"])
             s = _scenario("breathing_iiwa", f"duration_s={dur['breathing_iiwa']}", f"control_period_s={period}",
                           f"controller_inputs.mode={inputs}", *NOISE, *extra)
             run = _run(s, via)
