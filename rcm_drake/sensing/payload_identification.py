@@ -28,7 +28,7 @@ estimator run with identified against true parameters, the same reading).
 """
 import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem
@@ -36,6 +36,10 @@ from pydrake.systems.framework import LeafSystem
 from rcm_drake.core.checks import integer, one_of
 from rcm_drake.core.per_step import sample_index
 from rcm_drake.plant import names
+from rcm_drake.sensing.inertia_identification import (
+    InertiaExcitationConfig,
+    validate_inertia_excitation_config,
+)
 from rcm_drake.sensing.sensor_model import FtSensorModel
 
 __all__ = ["PayloadConfig", "validate_payload_config", "PayloadEstimate", "identify_payload",
@@ -49,18 +53,23 @@ MAX_POSES = 12
 @dataclass
 class PayloadConfig:
     """``source``: identified (the default: identification runs before the loop;
-    the estimator uses the identified mass, centre of mass and bias, and the model's
-    rotational inertia: no effect on the case-1 estimate, but on case 2 and gamma_hat,
-    docs/hybrid.md "The payload's rotational inertia") | model (an explicit choice: the estimator uses the simulated
-    payload exactly and the start-up tare).
+    the estimator uses the identified mass, centre of mass and bias) | model (an
+    explicit choice: the estimator uses the simulated payload exactly and the
+    start-up tare).
     ``n_poses`` (4..12), ``samples_per_pose`` readings averaged at each pose
     (one per control period), ``seed_offset``: the identification's noise seed
-    is ``sensor.seed + seed_offset``."""
+    is ``sensor.seed + seed_offset``.
+    ``inertia``: the rotational inertia, from a wrist excitation after the static
+    poses (``inertia.source: identified``, the default with ``source: identified``;
+    rcm_drake.sensing.inertia_identification) or the model's (``inertia.source:
+    model``, an explicit ideal choice; what it matters: docs/hybrid.md "The
+    payload's rotational inertia")."""
 
     source: str = "identified"
     n_poses: int = 12
     samples_per_pose: int = 200
     seed_offset: int = 2
+    inertia: InertiaExcitationConfig = field(default_factory=InertiaExcitationConfig)
 
 
 def validate_payload_config(c: PayloadConfig, where: str = "payload") -> None:
@@ -68,6 +77,7 @@ def validate_payload_config(c: PayloadConfig, where: str = "payload") -> None:
     integer(f"{where}.n_poses", c.n_poses, 4, MAX_POSES)
     integer(f"{where}.samples_per_pose", c.samples_per_pose, 1)
     integer(f"{where}.seed_offset", c.seed_offset)
+    validate_inertia_excitation_config(c.inertia, f"{where}.inertia")
 
 @dataclass
 class PayloadEstimate:

@@ -27,7 +27,7 @@ from rcm_drake.scenario import Scenario
 from rcm_drake.sensing.payload_identification import estimator_payload_params
 from rcm_drake.sensing.sensor_model import ForceLowPass, reading_noise_std
 from rcm_drake.sensing.tare import startup_tare
-from rcm_drake.sim.identification import identify
+from rcm_drake.sim.identification import identify, inertia_for
 
 
 def make_blocks(scenario: Scenario, station: RcmStation) -> dict:
@@ -42,8 +42,12 @@ def make_blocks(scenario: Scenario, station: RcmStation) -> dict:
     tare = np.zeros(6)
     payload = {}
     if s.payload.source == "identified":  # identification before the loop; its bias is the tare
-        payload = estimator_payload_params(identify(s.payload, s.sensor, period, station)[0])
+        static = identify(s.payload, s.sensor, period, station)[0]
+        payload = estimator_payload_params(static)
         tare = np.asarray(payload.pop("tare"))
+        if s.payload.inertia.source == "identified":
+            payload["payload_inertia_cm_S"] = inertia_for(s.payload, s.sensor, s.controller_inputs, period,
+                                                          station, static)
     elif s.estimator.tare_s > 0:
         pc = plant.CreateDefaultContext()
         M = plant.CalcSpatialInertia(pc, plant.GetFrameByName(names.SENSOR_FRAME),

@@ -4,11 +4,16 @@ plant's true payload, and the servo's (the excitation and fit of
 :mod:`rcm_drake.control.servo_model`) against the station's true servo (ground truth:
 for reports only)."""
 import copy
+import dataclasses
 import math
 
 import numpy as np
+from pydrake.common import RandomGenerator
 from pydrake.common.yaml import yaml_dump_typed
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
 from rcm_drake.control.estimator import RcmForceEstimator, payload_body_indices
 from rcm_drake.control.inputs import (
@@ -23,6 +28,13 @@ from rcm_drake.plant import names
 from rcm_drake.plant.measured_signals import MeasuredJointSignals
 from rcm_drake.plant.station import RcmStation
 from rcm_drake.scenario import station_config
+from rcm_drake.sensing.inertia_identification import (
+    InertiaEstimate,
+    fit_rotational_inertia,
+    savitzky_golay,
+    sensor_kinematics,
+    wrist_excitation,
+)
 from rcm_drake.sensing.payload_identification import (
     PayloadConfig,
     estimator_payload_params,
@@ -31,9 +43,10 @@ from rcm_drake.sensing.payload_identification import (
     sensed_means,
     static_readings,
 )
-from rcm_drake.sensing.sensor_model import SensorConfig
+from rcm_drake.sensing.sensor_model import FtSensorModel, SensorConfig, reading_noise_std
 
-__all__ = ["identify", "identify_for_scenario", "true_payload", "report_text", "report_dict",
+__all__ = ["identify", "identify_for_scenario", "true_payload", "true_inertia_cm_S",
+           "inertia_identification_data", "identify_inertia", "inertia_for", "report_text", "report_dict",
            "servo_identification_data", "identify_servo", "servo_model_for",
            "identify_servo_for_scenario", "servo_report_text", "servo_report_dict"]
 
@@ -45,6 +58,113 @@ def true_payload(station):
     pc = plant.CreateDefaultContext()
     M = plant.CalcSpatialInertia(pc, plant.GetFrameByName(names.SENSOR_FRAME), payload_body_indices(plant))
     return float(M.get_mass()), np.array(M.get_com())
+
+
+def true_inertia_cm_S(station) -> np.ndarray:
+    """The plant's payload rotational inertia about its centre of mass, in S (ground
+    truth, for metrics only), kg m^2."""
+    plant = station.plant
+    pc = plant.CreateDefaultContext()
+    M = plant.CalcSpatialInertia(pc, plant.GetFrameByName(names.SENSOR_FRAME), payload_body_indices(plant))
+    return M.Shift(M.get_com()).CalcRotationalInertia().CopyToFullMatrix3()
+
+
+def inertia_identification_data(payload: PayloadConfig, sensor: SensorConfig, inputs: ControllerInputsConfig,
+                                period: float, station) -> dict:
+    """The wrist excitation of ``payload.inertia`` on a copy of ``station`` without
+    tissue (before the patient), the instrument out of the port: the command as a
+    C++ ``TrajectorySource`` (smooth between the samples), the measured (encoder-quantised) positions from
+    ``MeasuredJointSignals`` and the readings from ``FtSensorModel`` (``sensor``, its
+    faults left out, seed ``sensor.seed + inertia.seed_offset``), logged every
+    ``period``. Returns ``t``, ``q`` (K x n, measured), ``reading`` (K x 6) and the
+    station used."""
+    c = payload.inertia
+    quiet = RcmStation(dataclasses.replace(station.config, tissue=[]))
+    q0 = np.asarray(quiet.q0, float)
+    n = len(q0)
+    t, p, pdot = wrist_excitation(c, n, period)
+    # The commanded positions as a C1 cubic through the samples (a joint interpolator's
+    # smooth motion between them) with their rates: at a 5 ms period a stepped command
+    # would excite the stiff servo far above the sampling's Nyquist rate.
+    q_traj = PiecewisePolynomial.CubicHermite(t, (q0 + p).T, pdot.T)
+    command = PiecewisePolynomial.CubicHermite(t, np.vstack([(q0 + p).T, pdot.T]),
+                                               np.vstack([pdot.T, q_traj.derivative(2).vector_values(t)]))
+    builder = DiagramBuilder()
+    st = builder.AddSystem(quiet)
+    source = builder.AddSystem(TrajectorySource(command))
+    builder.Connect(source.get_output_port(), st.GetInputPort("robot_desired_state"))
+    builder.Connect(builder.AddSystem(ConstantVectorSource(np.zeros(6))).get_output_port(),
+                    st.GetInputPort("trocar_desired_state"))
+    builder.Connect(builder.AddSystem(ConstantVectorSource(np.zeros(6))).get_output_port(),
+                    st.GetInputPort("external_force_W"))
+    measured = builder.AddSystem(MeasuredJointSignals(n, q0, period, inputs.position_resolution_rad,
+                                                      inputs.velocity_cutoff_hz))
+    builder.Connect(st.GetOutputPort("robot_state"), measured.GetInputPort("robot_state"))
+    noisy = dataclasses.replace(sensor, dropouts=[], nonfinite_bursts=[], seed=sensor.seed + c.seed_offset)
+    ft = builder.AddSystem(FtSensorModel(noisy, period=period))
+    builder.Connect(st.GetOutputPort("ft_wrench_S"), ft.ft_wrench_true_input)
+    q_log = LogVectorOutput(measured.GetOutputPort("position_measured"), builder, period)
+    r_log = LogVectorOutput(ft.ft_wrench_output, builder, period)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    ctx = simulator.get_mutable_context()
+    diagram.SetRandomContext(ctx, RandomGenerator(int(noisy.seed)))
+    quiet.set_instrument_inserted(diagram.GetMutableSubsystemContext(quiet, ctx), False)
+    simulator.AdvanceTo(t[-1] + 0.5 * period)
+    K = len(t)
+    q = q_log.FindLog(ctx).data().T[:K]
+    reading = r_log.FindLog(ctx).data().T[:K]
+    return dict(t=t[:len(q)], q=q, reading=reading, station=quiet)
+
+
+def identify_inertia(payload: PayloadConfig, sensor: SensorConfig, inputs: ControllerInputsConfig, period: float,
+                     station, static) -> InertiaEstimate:
+    """The payload's rotational inertia (rcm_drake.sensing.inertia_identification):
+    the data of :func:`inertia_identification_data`, the kinematics from the control
+    plant at the smoothed measured positions, the static identification ``static``
+    (PayloadEstimate: mass, centre of mass, bias) for the rest of the moment. One
+    ScenarioError naming ``payload.inertia`` when the fit is not a physical inertia."""
+    c = payload.inertia
+    data = inertia_identification_data(payload, sensor, inputs, period, station)
+    window = max(int(round(c.smoothing_s / period)) | 1, 7)  # a cubic needs a few more samples
+    q = savitzky_golay(data["q"], window, 0, period)
+    v = savitzky_golay(data["q"], window, 1, period)
+    vdot = savitzky_golay(data["q"], window, 2, period)
+    tau = savitzky_golay(data["reading"][:, :3], window, 0, period) - np.asarray(static.bias[:3])
+    keep = np.flatnonzero((data["t"] >= c.settle_s) & np.all(np.isfinite(q), axis=1))
+    plant, robot = station.control_plant, station.control_handles.robot
+    omega, alpha, a, R_WS = sensor_kinematics(plant, plant.CreateDefaultContext(), robot,
+                                              plant.GetFrameByName(names.SENSOR_FRAME),
+                                              q[keep], v[keep], vdot[keep])
+    g_S = np.einsum("kji,j->ki", R_WS, np.array([0.0, 0.0, -9.81]))
+    # one smoothed sample's noise: the reading's, reduced by the smoothing's gain
+    window_gain = math.sqrt(float(np.sum(np.linalg.pinv(np.vander(np.arange(window) - window // 2, 4,
+                                                                    increasing=True))[0] ** 2)))
+    sigma = np.maximum(reading_noise_std(sensor)[:3] * window_gain, 1e-6)
+    est = fit_rotational_inertia(omega, alpha, a, g_S, tau[keep], static.mass_kg, static.com_S, sigma)
+    if not est.physically_valid:
+        raise ScenarioError(
+            f"payload.inertia: the wrist excitation's fit is not a physical rotational inertia "
+            f"(moments {np.round(np.linalg.eigvalsh(est.I_cm_S), 6).tolist()} kg m^2); allowed: a larger "
+            "amplitude_rad or a longer duration_s, or inertia.source: model")
+    return est
+
+
+#: Start-up inertia identifications already run in this process (as _IDENTIFIED for
+#: the servo): the set-up in YAML form and the static fit -> I_cm_S.
+_INERTIA = {}
+
+
+def inertia_for(payload: PayloadConfig, sensor: SensorConfig, inputs: ControllerInputsConfig, period: float,
+                station, static) -> np.ndarray:
+    """The identified rotational inertia about the centre of mass in S that the
+    estimator uses (:func:`identify_inertia`, once per set-up and process: the run is
+    deterministic, its noise drawn from its seed)."""
+    key = (yaml_dump_typed(station.config), yaml_dump_typed(payload), yaml_dump_typed(sensor),
+           yaml_dump_typed(inputs), float(period), static.mass_kg, tuple(static.com_S), tuple(static.bias))
+    if key not in _INERTIA:
+        _INERTIA[key] = identify_inertia(payload, sensor, inputs, period, station, static).I_cm_S
+    return _INERTIA[key].copy()
 
 
 def identify(payload: PayloadConfig, sensor: SensorConfig, period: float, station) -> tuple:
@@ -86,8 +206,17 @@ def identify_for_scenario(scenario, station=None) -> dict:
         sigma_bias=est.sigma_bias.tolist(), chi2_per_dof=est.chi2_per_dof,
         condition_number=est.condition_number,
         **_estimate_error_at_start(s, station, est, m_true, c_true, b_true))
+    inertia = None
+    if s.payload.inertia.source == "identified":
+        fit = identify_inertia(s.payload, s.sensor, s.controller_inputs, s.control_period_s, station, est)
+        I_true = true_inertia_cm_S(station)
+        inertia = dict(I_cm_S=fit.I_cm_S.tolist(), truth_I_cm_S=I_true.tolist(),
+                       error_rel=float(np.linalg.norm(fit.I_cm_S - I_true) / np.linalg.norm(I_true)),
+                       moments=np.linalg.eigvalsh(fit.I_cm_S).tolist(),
+                       truth_moments=np.linalg.eigvalsh(I_true).tolist(),
+                       sigma=fit.sigma.tolist(), chi2_per_dof=fit.chi2_per_dof, samples=fit.samples)
     return dict(estimate=est, truth=dict(mass_kg=m_true, com_S=c_true.tolist(), bias=b_true.tolist()),
-                errors=errors, budget=budget, poses=[p.tolist() for p in poses])
+                errors=errors, budget=budget, poses=[p.tolist() for p in poses], inertia=inertia)
 
 
 def _estimate_error_at_start(s, station, est, m_true, c_true, b_true) -> dict:
@@ -136,6 +265,15 @@ def report_text(result: dict) -> str:
         f"case 2 {b['f_rcm_case2_error_N'] * 1e3:.2f} mN (lateral)",
         f"  target (mass 1 %, CoM 2 mm): {'met' if abs(err['mass_rel']) <= 0.01 and err['com_mm'] <= 2.0 else 'MISSED'}",
     ]
+    i = result.get("inertia")
+    if i is not None:
+        lines += [
+            f"rotational inertia (wrist excitation, {i['samples']} samples, chi2/dof {i['chi2_per_dof']:.1f}): "
+            f"principal moments {np.round(np.array(i['moments']) * 1e3, 4).tolist()} g m^2 "
+            f"(true {np.round(np.array(i['truth_moments']) * 1e3, 4).tolist()}); error {100 * i['error_rel']:.2f} % "
+            f"(Frobenius), target 5 %: {'met' if i['error_rel'] <= 0.05 else 'MISSED'}"]
+    else:
+        lines.append("rotational inertia: the model's (payload.inertia.source: model)")
     return "\n".join(lines)
 
 
@@ -145,7 +283,8 @@ def report_dict(result: dict) -> dict:
     errors, the budget and the poses."""
     e = result["estimate"]
     return dict(mass_kg=e.mass_kg, com_S_m=list(e.com_S), bias=list(e.bias), n_poses=e.n_poses,
-                truth=result["truth"], errors=result["errors"], budget=result["budget"], poses=result["poses"])
+                truth=result["truth"], errors=result["errors"], budget=result["budget"], poses=result["poses"],
+                inertia=result.get("inertia"))
 
 
 # --- the servo ---------------------------------------------------------------

@@ -91,7 +91,8 @@ def controller_inputs_record(scenario, law=None, truth_channel: str | None = Non
     ``law`` (the built system, for the tracker it reads; None: unknown). ``mode``,
     ``acceleration`` (how the controller's accelerations were had: ``servo`` /
     ``command`` / ``velocity`` model, or ``true`` in ideal), ``payload`` (identified |
-    model), ``ft_sensor`` (model | noise-free), ``controller``, ``tracker`` (what the
+    model), ``payload_inertia`` (its rotational inertia: identified | model),
+    ``ft_sensor`` (model | noise-free), ``controller``, ``tracker`` (what the
     law assumed, :func:`tracker_record`, or None), ``truth_channel`` (the LCM channel of
     ground truth the controller read, or None), ``ground_truth_reads`` (the closed
     loop's connections of ground truth to the controller, :func:`ground_truth_reads`;
@@ -106,6 +107,8 @@ def controller_inputs_record(scenario, law=None, truth_channel: str | None = Non
         ideal.append("true joint state and accelerations (controller_inputs.mode: ideal)" + where)
     if s.payload.source == "model":
         ideal.append("the simulated payload exactly (payload.source: model)")
+    elif s.payload.inertia.source == "model":
+        ideal.append("the simulated payload's rotational inertia (payload.inertia.source: model)")
     if not s.sensor.enabled:
         ideal.append("a noise-free F/T sensor (sensor.enabled: false)")
     elif s.sensor.noise_scale == 0:
@@ -125,6 +128,7 @@ def controller_inputs_record(scenario, law=None, truth_channel: str | None = Non
         mode=c.mode,
         acceleration="true" if c.mode == "ideal" else c.acceleration,
         payload=s.payload.source,
+        payload_inertia="model" if s.payload.source == "model" else s.payload.inertia.source,
         ft_sensor="model" if s.sensor.enabled else "noise-free",
         controller=s.controller,
         tracker=tracker,

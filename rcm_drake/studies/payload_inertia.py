@@ -1,7 +1,8 @@
 """Does the payload's rotational inertia matter? (issue 18). ``payload.source:
 identified`` identifies the payload's mass, centre of mass and the sensor's bias from
-static poses; its rotational inertia stays the model's (poses at rest cannot see it).
-This study bounds what that costs: one closed-loop run (the scenario as given, e.g. a
+static poses, which cannot see its rotational inertia (a wrist excitation identifies it,
+rcm_drake.sensing.inertia_identification). This study bounds what an inertia off by a
+factor costs: one closed-loop run (the scenario as given, e.g. a
 breathing run of the hybrid law on measured inputs), then the run's own estimator
 evaluated again on every logged sample (the F/T reading, the measured joint state and
 the accelerations the controller used, eta) with the rotational inertia about the
