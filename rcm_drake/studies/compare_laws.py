@@ -17,7 +17,10 @@ an observer's belief. Writes ``compare_laws.json``, ``compare_laws.md`` and
 ``compare_rcm_error.png`` (the controllers' RCM error overlaid).
 """
 import json
+import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -126,28 +129,53 @@ def figure_rcm_error(runs: dict, title: str, to_rcm_point: bool = False) -> Figu
     return fig
 
 
-def compare_laws(out_dir, quick: bool = False) -> dict:
-    """Run the grid; write compare_laws.json, compare_laws.md, compare_rcm_error.png."""
+#: The run duration in a worker process (None: the scenario files' 16 s), set by
+#: :func:`_set_duration` when the pool starts.
+_duration = None
+
+
+def _set_duration(duration):
+    global _duration
+    _duration = duration
+
+
+def _job(job):
+    """One row of the grid, in a worker process: (job, metrics, signals or None)."""
+    key, stem, noise, law, guess, extra, keep = job
+    m, sig, _ = run_one(stem, law, noise, _duration, list(extra), guess=guess)
+    return job, m, (sig if keep else None)
+
+
+def compare_laws(out_dir, quick: bool = False, workers: int = 1) -> dict:
+    """Run the grid; write compare_laws.json, compare_laws.md, compare_rcm_error.png.
+    ``workers`` > 1 runs the rows in that many processes (each row alone is the same
+    deterministic run: the results do not depend on the number of workers)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     conditions = CONDITIONS[:1] if quick else CONDITIONS
     levels = (1.0,) if quick else NOISE_LEVELS
-    duration = 1.5 if quick else None  # None: the scenario files' 16 s
-    rows, figure_runs = [], {}
-    for key, stem, label in conditions:
-        for noise in levels:
-            for law, guess in row_laws():
-                print(f"  compare: {label}, {noise:g} x noise, {row_name(law, guess)} ...", flush=True)
-                m, sig, _ = run_one(stem, law, noise, duration, guess=guess)
-                rows.append(dict(condition=key, label=label, noise=noise, law=law, guess=guess, **m))
-                if key == "sine" and noise == 1.0:
-                    figure_runs[row_name(law, guess)] = sig
-    extras = []
+    jobs = [(key, stem, noise, law, guess, (), key == "sine" and noise == 1.0)
+            for key, stem, _ in conditions for noise in levels for law, guess in row_laws()]
     if not quick:
-        for law, guess in row_laws():
-            print(f"  compare: tip contact during breathing, {row_name(law, guess)} ...", flush=True)
-            m, _, _ = run_one("compare_sine", law, 1.0, None, [TIP_CONTACT], guess=guess)
+        jobs += [("tip_contact", "compare_sine", 1.0, law, guess, (TIP_CONTACT,), False)
+                 for law, guess in row_laws()]
+    labels = {key: label for key, _, label in CONDITIONS}
+    done = {}
+    for job, m, sig in _run_jobs(jobs, workers, quick):
+        key, _, noise, law, guess, _, _ = job
+        print(f"  compare: {labels.get(key, 'tip contact during breathing')}, {noise:g} x noise, "
+              f"{row_name(law, guess)}: {m['rcm_error_mm']['steady_max']:.4f} mm", flush=True)
+        done[job] = (m, sig)
+    rows, extras, figure_runs = [], [], {}
+    for job in jobs:  # in the grid's order, whatever order they finished in
+        key, _, noise, law, guess, _, keep = job
+        m, sig = done[job]
+        if key == "tip_contact":
             extras.append(dict(kind="tip_contact", law=law, guess=guess, **m))
+            continue
+        rows.append(dict(condition=key, label=labels[key], noise=noise, law=law, guess=guess, **m))
+        if keep:
+            figure_runs[row_name(law, guess)] = sig
     fig = figure_rcm_error(figure_runs, "RCM error, sine 2 cm p-p 0.25 Hz, 1 x ATI Gamma noise")
     fig.savefig(out_dir / "compare_rcm_error.png")
     results = dict(quick=quick, rows=rows, extras=extras, figure="compare_rcm_error.png",
@@ -157,6 +185,22 @@ def compare_laws(out_dir, quick: bool = False) -> dict:
     (out_dir / "compare_laws.json").write_text(json.dumps(results, indent=1))
     (out_dir / "compare_laws.md").write_text(comparison_markdown(results))
     return results
+
+
+def _run_jobs(jobs, workers: int, quick: bool):
+    """Yield (job, metrics, signals) for every job: here, or in ``workers`` processes."""
+    duration = 1.5 if quick else None  # None: the scenario files' 16 s
+    if workers <= 1:
+        for job in jobs:
+            key, stem, noise, law, guess, extra, keep = job
+            m, sig, _ = run_one(stem, law, noise, duration, list(extra), guess=guess)
+            yield job, m, (sig if keep else None)
+        return
+    with ProcessPoolExecutor(max_workers=int(workers), mp_context=get_context("spawn"),
+                             initializer=_set_duration, initargs=(duration,)) as pool:
+        futures = [pool.submit(_job, job) for job in jobs]
+        for future in as_completed(futures):
+            yield future.result()
 
 
 def row_laws() -> list:
@@ -340,13 +384,29 @@ def comparison_markdown(r: dict) -> str:
     return "\n".join(lines)
 
 
-def run_comparison(out_dir, quick: bool = False) -> dict:
+def run_comparison(out_dir, quick: bool = False, workers: int = 1) -> dict:
     """The bench's comparison section: run it and append its table to bench.md."""
     print("controllers side by side (issue 10) ...", flush=True)
-    results = compare_laws(out_dir, quick)
+    results = compare_laws(out_dir, quick, workers)
     md = comparison_markdown(results)
     bench_md = Path(out_dir) / "bench.md"
     with bench_md.open("a") as f:
         f.write("\n" + md)
     print(md)
     return results
+
+
+def main(argv=None) -> int:
+    """``python -m rcm_drake.studies.compare_laws OUT_DIR [WORKERS]``: the full comparison
+    (as in ``rcm-drake bench``) alone, its rows in WORKERS processes (default 1)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not 1 <= len(args) <= 2 or (len(args) == 2 and not args[1].isdigit()):
+        print("usage: python -m rcm_drake.studies.compare_laws OUT_DIR [WORKERS]", file=sys.stderr)
+        return 2
+    results = compare_laws(args[0], False, int(args[1]) if len(args) == 2 else 1)
+    print(comparison_markdown(results))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
