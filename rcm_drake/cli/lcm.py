@@ -6,6 +6,7 @@ from pathlib import Path
 
 from pydrake.lcm import DrakeLcm
 
+from rcm_drake.cli.franka import control_franka_command
 from rcm_drake.control.servo_model import save_servo_model
 from rcm_drake.hardware.from_log import from_log
 from rcm_drake.hardware.lcm_controller import ControllerStartError, LcmController
@@ -63,6 +64,8 @@ def sim_driver_command(args) -> int:
 
 def control_command(args) -> int:
 
+    if args.franka:
+        return control_franka_command(args)
     s = _scenario(args)
     bus = _bus(args.lcm)
     writer = LcmLogWriter(bus, args.lcm_log) if args.lcm_log else None
@@ -162,6 +165,10 @@ def add_parsers(sub) -> None:
                        description="Run the scenario's controller behind IiwaStatusReceiver / "
                                    "IiwaCommandSender, one step per status (docs/lcm.md).")
     common(p)
+    p.add_argument("--franka", metavar="HOST",
+                   help="drive a Franka FR3 at HOST through libfranka instead (1 kHz, joint positions; the "
+                        "F/T reading on the scenario's lcm.channels.ft over --lcm; docs/franka.md)")
+    p.add_argument("--out", metavar="DIR", help="with --franka: write signals.npz and metrics.json here")
     p.set_defaults(fn=control_command)
     p = sub.add_parser("from-log", help="an LCM log -> signals.npz, metrics.json, figures")
     p.add_argument("log", help="LCM log file (e.g. DIR/session.lcmlog)")

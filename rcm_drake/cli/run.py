@@ -5,6 +5,7 @@ import json
 import sys
 from pathlib import Path
 
+from rcm_drake.cli.franka import run_via_franka_sim_command
 from rcm_drake.cli.lcm import run_via_lcm_command
 from rcm_drake.outputs.replay import shared_meshcat
 from rcm_drake.outputs.run_folder import run_scenario
@@ -56,6 +57,8 @@ def run_command(args) -> int:
 
     if args.via_lcm:
         return run_via_lcm_command(args)
+    if args.via_franka_sim:
+        return run_via_franka_sim_command(args)
 
     scenario = load_scenario(args.scenario, overrides=args.set or [])
     out = Path(args.out)
@@ -137,6 +140,9 @@ def add_parsers(sub) -> None:
     run.add_argument("--via-lcm", action="store_true",
                      help="both sides through Drake's iiwa LCM messages on one in-process bus; "
                           "also writes DIR/session.lcmlog (docs/lcm.md)")
+    run.add_argument("--via-franka-sim", action="store_true",
+                     help="the controller through pylibfranka at 1 kHz against franky-sim (MuJoCo, "
+                          "started on a loopback address), robot fr3; needs rcm-drake[franka] (docs/franka.md)")
     run.set_defaults(fn=run_command)
     resolve = sub.add_parser(
         "resolve", help="print a scenario fully resolved (base files, defaults and --set "

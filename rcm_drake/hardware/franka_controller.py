@@ -128,7 +128,9 @@ def franka_scenario(scenario, note=None):
     (robot not fr3, a law that reads a trocar tracker); ``control_period_s`` set to
     libfranka's 1 ms and the ``servo`` acceleration method with a servo model of the
     simulated station (identified | nominal, not the robot's) replaced by
-    ``velocity``; ``note(text)`` is told of each change."""
+    ``command`` (the command's own acceleration: what a servo that tracks its
+    command closely does, as the Franka's joint impedance controller does);
+    ``note(text)`` is told of each change."""
     s = scenario
     note = note or (lambda text: None)
     if s.robot != "fr3":
@@ -141,10 +143,10 @@ def franka_scenario(scenario, note=None):
         raise ScenarioError(f"controller_inputs.mode = {ci.mode!r}: a robot gives no true accelerations; "
                             "allowed over libfranka: measured")
     if ci.acceleration == "servo" and ci.servo_model in ("identified", "nominal"):
-        note(f"controller_inputs.acceleration set to velocity (was servo with servo_model: {ci.servo_model}, "
+        note(f"controller_inputs.acceleration set to command (was servo with servo_model: {ci.servo_model}, "
              "a model of the simulated Drake station's servo, not of the Franka's joint impedance controller; "
              "a FILE from `rcm-drake identify` on the robot keeps servo)")
-        s = dataclasses.replace(s, controller_inputs=dataclasses.replace(ci, acceleration="velocity"))
+        s = dataclasses.replace(s, controller_inputs=dataclasses.replace(ci, acceleration="command"))
     return s
 
 
@@ -314,7 +316,7 @@ class FrankaController:
         safely; returns normally after a clean stop at the end."""
         if PYLIBFRANKA_MISSING:
             raise ScenarioError(PYLIBFRANKA_MISSING)
-        cfg, T, n = self.config, self.period, self.n
+        cfg, T = self.config, self.period
         duration = self.scenario.duration_s if duration_s is None else duration_s
         max_period = T * (1 + cfg.missed_cycles_allowed) + 0.5e-3 * T
         last_cmd = None

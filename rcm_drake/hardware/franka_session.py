@@ -1,5 +1,6 @@
 """``rcm-drake run SCENARIO --via-franka-sim``: franky-sim in a process of its own
-(:mod:`rcm_drake.hardware.franka_sim`, on a loopback address, port 1337), the
+(:mod:`rcm_drake.hardware.franka_sim`, ``rcm-drake franka-sim``, on a loopback
+address, port 1337), the
 controller through pylibfranka in this one (:mod:`rcm_drake.hardware.franka_controller`),
 the F/T reading and the ground truth handed over in a shared-memory record, and an
 ordinary run folder (signals with a direct run's names, metrics, figures, report)."""
@@ -44,6 +45,8 @@ __all__ = ["franka_missing", "free_loopback_host", "FrankaSim", "SimRecordFtSour
 
 #: How long the simulator process may take to serve (imports, the station, MuJoCo).
 SIM_START_TIMEOUT_S = 60.0
+#: The simulator process's niceness increment (see FrankaSim).
+SIM_NICE = 10
 #: libfranka's port (fixed).
 FRANKA_PORT = 1337
 
@@ -90,7 +93,7 @@ class SimRecordFtSource:
 
 
 class FrankaSim:
-    """franky-sim in a child process (``python -m rcm_drake.hardware.franka_sim``)
+    """franky-sim in a child process (``rcm-drake franka-sim``)
     serving the scenario at ``host``; a context manager (SIGTERM and wait on exit)."""
 
     def __init__(self, scenario_file, host: str | None = None, realtime: float = 1.0):
@@ -100,9 +103,13 @@ class FrankaSim:
         root = str(Path(__file__).resolve().parents[2])
         env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "rcm_drake.hardware.franka_sim", "--scenario", str(scenario_file),
+            [sys.executable, "-m", "rcm_drake.cli", "franka-sim", str(scenario_file),
              "--host", self.host, "--record", self.record.name, "--realtime", str(realtime)],
-            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+            # The simulator yields the CPU to the controller (whose per-tick time is
+            # measured): libfranka's clock is the simulator's message counter, so a
+            # slower simulator only lengthens the run (on a robot it is other hardware).
+            preexec_fn=lambda: os.nice(SIM_NICE))
 
     def wait_ready(self, timeout_s: float = SIM_START_TIMEOUT_S) -> None:
         t_end = time.monotonic() + timeout_s

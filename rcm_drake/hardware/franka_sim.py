@@ -29,11 +29,10 @@ Per simulator step (1 ms):
   its sensors before integrating), one message older than that state.
 
 The controller reads only the F/T part of the record; the ground truth goes to the
-run folder's signals. Started as ``python -m rcm_drake.hardware.franka_sim``.
+run folder's signals. Started as ``rcm-drake franka-sim`` (:func:`serve`).
 """
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import signal
@@ -61,7 +60,7 @@ except ImportError as e:  # pragma: no cover - depends on the environment
     FRANKY_SIM_MISSING = f"franky-sim / mujoco not importable ({e}); install rcm-drake[franka]"
 
 __all__ = ["SimRecord", "FrankaSimConfig", "TOOL_BODIES", "build_simulator", "FRANKY_SIM_MISSING",
-           "franky_body", "position_law_lag_s", "main"]
+           "franky_body", "position_law_lag_s", "serve"]
 
 #: The tool's bodies in the MuJoCo scene: Drake body name -> MuJoCo body name.
 TOOL_BODIES = {names.SENSOR_BODY: "rcm_ft_sensor", names.IDM_BODY: "rcm_idm", names.SHAFT: "rcm_shaft"}
@@ -311,19 +310,16 @@ def build_simulator(scenario, station: RcmStation | None = None, record: SimReco
     return sim, robot, hooks
 
 
-def main(argv=None) -> int:
-    """The simulator process: ``--scenario FILE --host ADDR --record SHM_NAME``."""
-    p = argparse.ArgumentParser(prog="python -m rcm_drake.hardware.franka_sim")
-    p.add_argument("--scenario", required=True)
-    p.add_argument("--host", required=True)
-    p.add_argument("--record", required=True)
-    p.add_argument("--realtime", type=float, default=1.0)
-    args = p.parse_args(argv)
-    record = SimRecord(args.record)
+def serve(scenario_file, host: str, record_name: str, realtime: float = 1.0) -> int:
+    """The simulator process (``rcm-drake franka-sim``, which ``run --via-franka-sim``
+    starts): the scenario's set-up on franky-sim at ``host``:1337 until SIGTERM, the
+    record in the shared memory ``record_name`` (created by the caller). Returns the
+    exit status."""
+    record = SimRecord(record_name)
     try:
-        scenario = load_scenario(args.scenario)
+        scenario = load_scenario(scenario_file)
         sim, robot, hooks = build_simulator(scenario, record=record, start=False)
-        server = SimulationServer(sim, hostname_candidates=[args.host])
+        server = SimulationServer(sim, hostname_candidates=[host])
         server.init()
     except Exception as e:
         record.set("status", SimRecord.FAILED)
@@ -338,7 +334,7 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGINT, stop)
     record.set("status", SimRecord.READY)
     try:
-        server.run_forever(realtime=args.realtime)
+        server.run_forever(realtime=realtime)
     except SystemExit:
         pass
     finally:
@@ -347,6 +343,3 @@ def main(argv=None) -> int:
         record.close()
     return 0
 
-
-if __name__ == "__main__":
-    sys.exit(main())
