@@ -1,0 +1,255 @@
+"""The libfranka path (hardware/franka_*): the FR3 model against franky-sim's, the F/T
+derived in MuJoCo, the controller through pylibfranka against franky-sim end to end,
+and its stops (stale F/T, a missed tick, a libfranka error). Skipped, with the reason,
+without the optional extra ``rcm-drake[franka]``. Every test that serves starts its
+own franky-sim on a loopback address (127.0.0.x, port 1337)."""
+import json
+import math
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from rcm_drake.hardware.franka_controller import (
+    FrankaControlConfig,
+    FrankaController,
+    FrankaStop,
+    connect_robot,
+    franka_scenario,
+    payload_load,
+)
+from rcm_drake.hardware.franka_session import (
+    FrankaSim,
+    SimRecordFtSource,
+    franka_missing,
+    run_via_franka_sim,
+)
+from rcm_drake.plant import names
+from rcm_drake.plant.station import RcmStation
+from rcm_drake.scenario import ScenarioError, dump_scenario, load_scenario, station_config
+
+MISSING = franka_missing()
+if MISSING:
+    print(f"tests/test_franka.py: skipped: {MISSING}")
+pytestmark = [pytest.mark.skipif(bool(MISSING), reason=str(MISSING)),
+              # one worker: each test runs a simulator process of about one core
+              pytest.mark.xdist_group("franka")]
+
+SCENARIO = "diagrams/breathing_fr3.yaml"
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return franka_scenario(load_scenario(SCENARIO, overrides=["duration_s=3"]))
+
+
+@pytest.fixture(scope="module")
+def station(scenario):
+    return RcmStation(station_config(scenario))
+
+
+def test_fr3_kinematics_match_franky_sim(station):
+    """Drake's FR3 (models/fr3) and franky-sim's MuJoCo FR3: the same link-7 and
+    flange poses (franky-sim's hand sits on the flange turned by -pi/4 about z)."""
+    import mujoco  # noqa: F401 (the optional extra; the module is skipped without it)
+    from rcm_drake.hardware.franka_sim import build_simulator, franky_body
+
+    sim, robot, _ = build_simulator(load_scenario(SCENARIO), station)
+    m, d = sim.model, sim.data
+    link7 = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, franky_body("fr3_link7"))
+    hand = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, franky_body("hand"))
+    plant, ctx = station.control_plant, station.control_plant.CreateDefaultContext()
+    c, s = math.cos(-math.pi / 4), math.sin(-math.pi / 4)
+    R_flange_hand = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    lo = np.array([-2.7, -1.7, -2.8, -3.0, -2.8, 0.6, -3.0])
+    hi = np.array([2.7, 1.7, 2.8, -0.2, 2.8, 4.5, 3.0])
+    poses = [station.q0] + list(np.random.default_rng(1).uniform(lo, hi, (5, 7)))
+    for q in poses:
+        d.qpos[robot._qpos_addrs] = q
+        mujoco.mj_kinematics(m, d)
+        plant.SetPositions(ctx, station.control_handles.robot, q)
+        X7 = plant.GetBodyByName("fr3_link7").EvalPoseInWorld(ctx)
+        XF = plant.GetFrameByName(names.FLANGE).CalcPoseInWorld(ctx)
+        np.testing.assert_allclose(d.xpos[link7], X7.translation(), atol=1e-9)
+        np.testing.assert_allclose(d.xmat[link7].reshape(3, 3), X7.rotation().matrix(), atol=1e-9)
+        np.testing.assert_allclose(d.xpos[hand], XF.translation(), atol=1e-9)
+        np.testing.assert_allclose(d.xmat[hand].reshape(3, 3), XF.rotation().matrix() @ R_flange_hand, atol=1e-6)
+    sim.cleanup()
+
+
+def test_ft_at_rest_is_the_payload_weight_in_S(station):
+    """The F/T derived in MuJoCo (the tool's wrench on the sensor, in S) at rest: the
+    weight of IDM and shaft at their centre of mass, from Drake's model of them."""
+    import mujoco
+    from rcm_drake.hardware.franka_sim import FT_FORCE, FT_TORQUE, build_simulator
+
+    sim, robot, _ = build_simulator(load_scenario(SCENARIO), station)  # no hooks: no wall
+    m, d = sim.model, sim.data
+    mass, com, inertia = payload_load(station)
+    robot.set_load(mass, tuple(com), tuple(inertia))
+    for _ in range(400):
+        robot.joint_position_control(station.q0)
+        sim.step()
+    adr = {n: int(m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, n)]) for n in (FT_FORCE, FT_TORQUE)}
+    ft = -np.concatenate([d.sensordata[adr[FT_TORQUE]:adr[FT_TORQUE] + 3], d.sensordata[adr[FT_FORCE]:adr[FT_FORCE] + 3]])
+    plant, ctx = station.control_plant, station.control_plant.CreateDefaultContext()
+    plant.SetPositions(ctx, station.control_handles.robot, np.asarray(robot.inner_state.q))
+    from rcm_drake.control.estimator import payload_body_indices
+    S = plant.GetFrameByName(names.SENSOR_FRAME)
+    M = plant.CalcSpatialInertia(ctx, S, payload_body_indices(plant))
+    R_WS = S.CalcPoseInWorld(ctx).rotation()
+    f_S = R_WS.inverse() @ np.array([0, 0, -9.81 * M.get_mass()])
+    expected = np.concatenate([np.cross(M.get_com(), f_S), f_S])
+    np.testing.assert_allclose(ft, expected, atol=0.02 * np.linalg.norm(f_S))
+    assert np.linalg.norm(ft[3:]) == pytest.approx(9.81 * (1.4 + station.config.instrument.mass_kg), rel=0.02)
+    sim.cleanup()
+
+
+def test_franka_scenario_refuses_other_robots():
+    with pytest.raises(ScenarioError, match="robot = 'iiwa14'.*allowed: fr3"):
+        franka_scenario(load_scenario("diagrams/breathing_iiwa.yaml"))
+
+
+def test_via_franka_sim_end_to_end(tmp_path):
+    """3 s of the breathing scenario on franky-sim through pylibfranka: an ordinary
+    run folder, finite signals under a direct run's names, the trocar moved as the
+    scenario says, the estimate follows the true wall force, the RCM holds, the
+    per-tick cost recorded, and a clean stop at the end."""
+    s = load_scenario(SCENARIO, overrides=["duration_s=3"])
+    # The path, not the machine: a loaded test machine may run late ticks.
+    config = FrankaControlConfig(over_budget_in_row=10_000, missed_cycles_allowed=50,
+                                 velocity_feedforward_s=0.1)
+    result = run_via_franka_sim(s, out_dir=tmp_path, figures=True, replay=False, config=config)
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    for name in ("signals.npz", "index.html", "scenario.yaml", "diagram.dot"):
+        assert (tmp_path / name).exists(), name
+    assert m["franka"]["stop"] is None
+    assert m["events"][-1]["event"] == "franka_stop"
+    sig = dict(np.load(tmp_path / "signals.npz"))
+    for name in ("t", "q", "q_cmd", "x_ee_W", "x_ins_W", "x_rcm_W", "x_trocar_W", "f_port_W", "port_point_W",
+                 "f_rcm_hat_W", "ft_wrench_S", "eta", "case", "gamma_hat", "x_ins_desired_W"):
+        assert name in sig, name
+        assert np.all(np.isfinite(sig[name])), name
+    assert sig["t"][-1] == pytest.approx(3.0, abs=0.01)
+    # the trocar: the scenario's 1 cm sine at 0.25 Hz along x, from the controller's t = 0
+    x0 = result.loop.station.config.port.trocar_position_W or [0.55, 0.0, 0.30]
+    expected = x0[0] + 0.01 * np.sin(2 * np.pi * 0.25 * sig["t"])
+    np.testing.assert_allclose(sig["x_trocar_W"][:, 0], expected, atol=2e-4)
+    # the F/T reading carries the wall force: the estimate follows the true one
+    err = np.linalg.norm(sig["f_rcm_hat_W"] - sig["f_port_W"], axis=1)
+    assert np.sqrt(np.mean(err[len(err) // 2:] ** 2)) < 0.5
+    assert np.max(np.linalg.norm(sig["f_port_W"], axis=1)) > 0.1  # the wall did push
+    assert m["rcm_error_mm"]["steady_max"] < 3.0  # a 1 cm motion of the trocar, followed
+    tick = m["control_tick_us"]
+    assert tick["count"] == pytest.approx(3000, abs=5)
+    assert 0 < tick["p50"] <= tick["p99"] <= tick["max"]
+    assert tick["period_us"] == pytest.approx(1000.0)
+
+
+def _serve(scenario, tmp_path):
+    path = tmp_path / "scenario.yaml"
+    path.write_text(dump_scenario(scenario))
+    sim = FrankaSim(path)
+    sim.wait_ready()
+    return sim
+
+
+class _FtSource:
+    """The simulator's F/T source, with ``after(t)`` called at each read (t: robot
+    time since the start); returns True to stop handing over new readings."""
+
+    def __init__(self, record, after):
+        self.inner, self.after, self.t0, self.frozen = SimRecordFtSource(record), after, None, None
+
+    def start(self, now_s):
+        self.t0 = now_s
+        self.inner.start(now_s)
+
+    def read(self, now_s):
+        if self.frozen is not None:
+            ft, _, truth = self.frozen
+            return ft, now_s - self.frozen_at, truth
+        reading = self.inner.read(now_s)
+        if self.after(now_s - self.t0):
+            self.frozen, self.frozen_at = reading, now_s
+        return reading
+
+
+def _run_with(scenario, tmp_path, after, config=None):
+    """The controller against a fresh franky-sim with an F/T source hook; returns
+    (controller, the FrankaStop raised, the simulator)."""
+    config = config or FrankaControlConfig(velocity_feedforward_s=0.1, over_budget_in_row=10_000)
+    controller = FrankaController(scenario, config=config)
+    with _serve(scenario, tmp_path) as sim:
+        robot = connect_robot(sim.host, config, controller.station)
+        with pytest.raises(FrankaStop) as info:
+            controller.run(robot, _FtSource(sim.record, lambda t: after(t, sim)))
+        mode = None
+        if info.value.kind != "libfranka_error":
+            mode = robot.read_once().robot_mode
+        del robot
+    return controller, info.value, mode
+
+
+def test_stale_ft_stops_the_motion(scenario, tmp_path):
+    """No new F/T reading after 0.5 s: the motion stops within ft_timeout_s, with
+    one message naming the setting; the robot is idle afterwards."""
+    import pylibfranka
+
+    controller, stop, mode = _run_with(scenario, tmp_path, lambda t, sim: t >= 0.5)
+    assert stop.kind == "stale_ft"
+    assert "stale F/T" in str(stop) and "ft_timeout_s" in str(stop)
+    assert 0.5 < stop.t <= 0.5 + controller.config.ft_timeout_s + 0.003
+    assert controller.events[-1]["event"] == "franka_stop_stale_ft"
+    assert mode == pylibfranka.RobotMode.Idle
+    assert controller.signals()["t"][-1] == pytest.approx(stop.t, abs=0.006)
+
+
+def test_missed_tick_stops_the_motion(scenario, tmp_path):
+    """The controller's process stalls 20 ms once: libfranka's period shows missed
+    cycles beyond missed_cycles_allowed, and the motion stops."""
+    import pylibfranka
+
+    stalled = []
+
+    def after(t, sim):
+        if t >= 0.3 and not stalled:
+            stalled.append(t)
+            time.sleep(0.02)
+        return False
+
+    controller, stop, mode = _run_with(scenario, tmp_path, after)
+    assert stop.kind == "missed_tick"
+    assert "missed_cycles_allowed" in str(stop)
+    assert stop.t == pytest.approx(stalled[0], abs=0.03)
+    assert mode == pylibfranka.RobotMode.Idle
+
+
+def test_libfranka_error_stops_with_one_message(scenario, tmp_path):
+    """The robot goes away (the simulator is killed) at 0.3 s: libfranka raises, the
+    controller reports it as one libfranka_error and ends."""
+    def after(t, sim):
+        if t >= 0.3 and sim.process.poll() is None:
+            os.kill(sim.process.pid, signal.SIGKILL)
+        return False
+
+    controller, stop, _ = _run_with(scenario, tmp_path, after)
+    assert stop.kind == "libfranka_error"
+    assert str(stop).startswith("libfranka error at t = ")
+    assert stop.t >= 0.3
+    assert [e["event"] for e in controller.events].count("franka_stop_libfranka_error") == 1
+
+
+def test_start_pose_is_checked(tmp_path):
+    """The robot away from the scenario's start pose: refused before any motion."""
+    s = franka_scenario(load_scenario(SCENARIO, overrides=["duration_s=1"]))
+    controller = FrankaController(s, config=FrankaControlConfig(start_tolerance_rad=1e-9))
+    with _serve(s, tmp_path) as sim:
+        robot = connect_robot(sim.host, controller.config, controller.station)
+        with pytest.raises(FrankaStop, match="from the scenario's start pose") as info:
+            controller.run(robot, SimRecordFtSource(sim.record))
+        del robot
+    assert info.value.kind == "start_pose"
+    assert controller.counts["steps"] == 0
