@@ -54,6 +54,7 @@ def test_fr3_kinematics_match_franky_sim(station):
     """Drake's FR3 (models/fr3) and franky-sim's MuJoCo FR3: the same link-7 and
     flange poses (franky-sim's hand sits on the flange turned by -pi/4 about z)."""
     import mujoco  # noqa: F401 (the optional extra; the module is skipped without it)
+
     from rcm_drake.hardware.franka_sim import build_simulator, franky_body
 
     sim, robot, _ = build_simulator(load_scenario(SCENARIO), station)
@@ -79,31 +80,46 @@ def test_fr3_kinematics_match_franky_sim(station):
     sim.cleanup()
 
 
-def test_ft_at_rest_is_the_payload_weight_in_S(station):
-    """The F/T derived in MuJoCo (the tool's wrench on the sensor, in S) at rest: the
-    weight of IDM and shaft at their centre of mass, from Drake's model of them."""
+def test_ft_in_mujoco_is_the_tool_wrench_on_the_sensor_in_S(station):
+    """The F/T derived in MuJoCo (the tool's wrench on the sensor, about S, in S):
+    at rest the weight of IDM and shaft at their centre of mass from Drake's model
+    of them; a force pushing on the shaft adds itself and its moment about S."""
     import mujoco
-    from rcm_drake.hardware.franka_sim import FT_FORCE, FT_TORQUE, build_simulator
+
+    from rcm_drake.control.estimator import payload_body_indices
+    from rcm_drake.hardware.franka_sim import FT_FORCE, FT_TORQUE, TOOL_BODIES, build_simulator
 
     sim, robot, _ = build_simulator(load_scenario(SCENARIO), station)  # no hooks: no wall
     m, d = sim.model, sim.data
     mass, com, inertia = payload_load(station)
     robot.set_load(mass, tuple(com), tuple(inertia))
-    for _ in range(400):
-        robot.joint_position_control(station.q0)
-        sim.step()
+    shaft = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, TOOL_BODIES[names.SHAFT])
     adr = {n: int(m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, n)]) for n in (FT_FORCE, FT_TORQUE)}
-    ft = -np.concatenate([d.sensordata[adr[FT_TORQUE]:adr[FT_TORQUE] + 3], d.sensordata[adr[FT_FORCE]:adr[FT_FORCE] + 3]])
+
+    def settle(f_W, p_W):
+        for _ in range(600):
+            robot.joint_position_control(station.q0)
+            d.xfrc_applied[shaft, :3] = f_W
+            d.xfrc_applied[shaft, 3:] = np.cross(p_W - d.xipos[shaft], f_W)
+            sim.step()
+        return -np.concatenate([d.sensordata[adr[FT_TORQUE]:adr[FT_TORQUE] + 3],
+                                d.sensordata[adr[FT_FORCE]:adr[FT_FORCE] + 3]])
+
+    ft0 = settle(np.zeros(3), np.zeros(3))
     plant, ctx = station.control_plant, station.control_plant.CreateDefaultContext()
     plant.SetPositions(ctx, station.control_handles.robot, np.asarray(robot.inner_state.q))
-    from rcm_drake.control.estimator import payload_body_indices
     S = plant.GetFrameByName(names.SENSOR_FRAME)
     M = plant.CalcSpatialInertia(ctx, S, payload_body_indices(plant))
-    R_WS = S.CalcPoseInWorld(ctx).rotation()
-    f_S = R_WS.inverse() @ np.array([0, 0, -9.81 * M.get_mass()])
-    expected = np.concatenate([np.cross(M.get_com(), f_S), f_S])
-    np.testing.assert_allclose(ft, expected, atol=0.02 * np.linalg.norm(f_S))
-    assert np.linalg.norm(ft[3:]) == pytest.approx(9.81 * (1.4 + station.config.instrument.mass_kg), rel=0.02)
+    X_WS = S.CalcPoseInWorld(ctx)
+    R_SW = X_WS.rotation().inverse().matrix()
+    f_S = R_SW @ np.array([0, 0, -9.81 * M.get_mass()])
+    np.testing.assert_allclose(ft0, np.concatenate([np.cross(M.get_com(), f_S), f_S]), atol=2e-3)
+    assert ft0[5] > 0.9 * np.linalg.norm(f_S)  # S's z points down the tool: the weight along +z
+    p_W = d.xpos[shaft] + d.xmat[shaft].reshape(3, 3)[:, 2] * 0.1  # 0.1 m down the shaft
+    f_W = np.array([2.0, 1.0, 0.0])
+    ft1 = settle(f_W, p_W.copy())
+    expected = np.concatenate([np.cross(R_SW @ (p_W - X_WS.translation()), R_SW @ f_W), R_SW @ f_W])
+    np.testing.assert_allclose(ft1 - ft0, expected, atol=0.02)
     sim.cleanup()
 
 

@@ -145,7 +145,7 @@ def franka_scenario(scenario, note=None):
     if ci.acceleration == "servo" and ci.servo_model in ("identified", "nominal"):
         note(f"controller_inputs.acceleration set to command (was servo with servo_model: {ci.servo_model}, "
              "a model of the simulated Drake station's servo, not of the Franka's joint impedance controller; "
-             "a FILE from `rcm-drake identify` on the robot keeps servo)")
+             "a servo model FILE of the robot keeps servo)")
         s = dataclasses.replace(s, controller_inputs=dataclasses.replace(ci, acceleration="command"))
     return s
 
