@@ -269,3 +269,13 @@ def test_start_pose_is_checked(tmp_path):
         del robot
     assert info.value.kind == "start_pose"
     assert controller.counts["steps"] == 0
+
+
+def test_cli_via_franka_sim_refuses_another_robot(tmp_path, capsys):
+    """`rcm-drake run --via-franka-sim` on the iiwa: one line naming robot and fr3, exit 2."""
+    from rcm_drake import cli
+
+    code = cli.main(["run", "diagrams/breathing_iiwa.yaml", "--via-franka-sim", "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert "robot = 'iiwa14'" in err[-1] and "allowed: fr3" in err[-1]
