@@ -279,3 +279,71 @@ def test_cli_via_franka_sim_refuses_another_robot(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
     assert "robot = 'iiwa14'" in err[-1] and "allowed: fr3" in err[-1]
+
+
+class _LcmRelay:
+    """The lab's F/T path in one process: each read publishes the simulator's reading
+    as an ``lcmt_force_torque`` on an in-process bus (as a sensor node would) and reads
+    it back through :class:`LcmFtSource`; after ``stop_at`` s nothing is published."""
+
+    def __init__(self, record, stop_at=math.inf):
+        from drake import lcmt_force_torque
+        from pydrake.lcm import DrakeLcm
+
+        from rcm_drake.hardware.franka_controller import LcmFtSource
+
+        self.msg_type = lcmt_force_torque
+        self.bus = DrakeLcm("memq://")
+        self.sim = SimRecordFtSource(record)
+        self.lcm = LcmFtSource(self.bus, "FT_SENSOR")
+        self.stop_at, self.t0, self.published = stop_at, None, 0
+
+    def start(self, now_s):
+        self.t0 = now_s
+        self.sim.start(now_s)
+        self.lcm.start(now_s)
+
+    def read(self, now_s):
+        ft, _, _ = self.sim.read(now_s)
+        if ft is not None and now_s - self.t0 < self.stop_at:
+            msg = self.msg_type()
+            msg.timestamp = int(round((now_s - self.t0) * 1e3))
+            msg.tx, msg.ty, msg.tz, msg.fx, msg.fy, msg.fz = (float(x) for x in ft)
+            self.bus.Publish("FT_SENSOR", msg.encode())
+            self.published += 1
+        return self.lcm.read(now_s)
+
+
+def test_ft_over_lcm_drives_the_controller_and_its_loss_stops_it(scenario, tmp_path):
+    """The F/T reading over the LCM channel (lcmt_force_torque) as in a lab: the
+    controller runs on it, and when the sensor node goes quiet at 0.6 s the motion
+    stops as stale F/T."""
+    config = FrankaControlConfig(velocity_feedforward_s=0.1, over_budget_in_row=10_000)
+    controller = FrankaController(scenario, config=config)
+    with _serve(scenario, tmp_path) as sim:
+        robot = connect_robot(sim.host, config, controller.station)
+        relay = _LcmRelay(sim.record, stop_at=0.6)
+        with pytest.raises(FrankaStop) as info:
+            controller.run(robot, relay)
+        del robot
+    assert info.value.kind == "stale_ft"
+    assert "no new F/T reading for" in str(info.value)
+    assert 0.6 < info.value.t <= 0.6 + config.ft_timeout_s + 0.003
+    assert relay.published >= 550
+    sig = controller.signals()
+    assert np.all(np.isfinite(sig["f_rcm_hat_W"])) and np.all(np.isfinite(sig["q_cmd"]))
+    assert np.all(sig["ft_wrench_S"][:, 5] > 10.0)  # the payload's weight, along S's z, came over LCM
+    assert np.all(np.isnan(sig["x_trocar_W"]))  # no ground truth on this path
+
+
+def test_cli_control_franka_without_an_ft_reading_stops_at_once(scenario, tmp_path, capsys):
+    """`rcm-drake control SCENARIO --franka HOST --lcm memq://`: no sensor node on the
+    bus, so the motion stops at its first tick with one message; exit status 1."""
+    from rcm_drake import cli
+
+    with _serve(scenario, tmp_path) as sim:
+        code = cli.main(["control", SCENARIO, "--franka", sim.host, "--lcm", "memq://", "--duration", "1"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "rcm-drake control: stopped: stale F/T at t = 0.000 s: no F/T reading yet" in err
+    assert "control_tick_us" in err
