@@ -21,7 +21,7 @@ from rcm_drake.hardware.franka_controller import (
     franka_scenario,
 )
 from rcm_drake.hardware.franka_session import franka_missing, run_via_franka_sim, summary
-from rcm_drake.hardware.franka_sim import serve
+from rcm_drake.hardware.franka_sim import position_law_lag_s, serve
 from rcm_drake.plant.robots import robot_label
 from rcm_drake.scenario import dump_scenario, load_scenario
 
@@ -42,8 +42,12 @@ def run_via_franka_sim_command(args) -> int:
     out = Path(args.out)
     print(f"rcm-drake: {args.scenario}: {robot_label(s.robot)}, {s.controller}, {s.duration_s:g} s, "
           "through pylibfranka against franky-sim (MuJoCo) on a loopback address", file=sys.stderr)
+    config = None
+    if args.over_budget_in_row is not None:
+        config = FrankaControlConfig(velocity_feedforward_s=position_law_lag_s(),
+                                     over_budget_in_row=args.over_budget_in_row)
     result = run_via_franka_sim(s, out_dir=out, progress=not args.quiet, note=_note,
-                                replay=False if args.no_replay else None)
+                                replay=False if args.no_replay else None, config=config)
     print(summary(result.metrics))
     stop = result.metrics["franka"]["stop"]
     print(f"rcm-drake: run folder in {out}/" + (f" (motion stopped: {stop['kind']})" if stop else ""),
@@ -66,6 +70,8 @@ def control_franka_command(args) -> int:
     except RuntimeError as e:
         raise ScenarioError(f"--lcm {args.lcm!r}: {' '.join(str(e).split())}") from None
     config = FrankaControlConfig()
+    if args.over_budget_in_row is not None:
+        config.over_budget_in_row = args.over_budget_in_row
     controller = FrankaController(s, config=config)
     print(f"rcm-drake control: {s.controller} on the Franka at {args.franka} (1 kHz, joint positions), F/T on "
           f"{s.lcm.channels.ft} over {args.lcm}; {s.duration_s:g} s; Ctrl-C stops", file=sys.stderr)

@@ -169,6 +169,8 @@ def add_parsers(sub) -> None:
                    help="drive a Franka FR3 at HOST through libfranka instead (1 kHz, joint positions; the "
                         "F/T reading on the scenario's lcm.channels.ft over --lcm; docs/franka.md)")
     p.add_argument("--out", metavar="DIR", help="with --franka: write signals.npz and metrics.json here")
+    p.add_argument("--over-budget-in-row", type=int, default=None, metavar="N",
+                   help="with --franka: stop after N controller ticks in a row over the 1 ms cycle (default 10)")
     p.set_defaults(fn=control_command)
     p = sub.add_parser("from-log", help="an LCM log -> signals.npz, metrics.json, figures")
     p.add_argument("log", help="LCM log file (e.g. DIR/session.lcmlog)")

@@ -143,6 +143,9 @@ def add_parsers(sub) -> None:
     run.add_argument("--via-franka-sim", action="store_true",
                      help="the controller through pylibfranka at 1 kHz against franky-sim (MuJoCo, "
                           "started on a loopback address), robot fr3; needs rcm-drake[franka] (docs/franka.md)")
+    run.add_argument("--over-budget-in-row", type=int, default=None, metavar="N",
+                     help="with --via-franka-sim: stop after N controller ticks in a row over the 1 ms "
+                          "cycle (default 10)")
     run.set_defaults(fn=run_command)
     resolve = sub.add_parser(
         "resolve", help="print a scenario fully resolved (base files, defaults and --set "
