@@ -38,6 +38,9 @@ pytestmark = [pytest.mark.skipif(bool(MISSING), reason=str(MISSING)),
               pytest.mark.xdist_group("franka")]
 
 SCENARIO = "diagrams/breathing_fr3.yaml"
+#: The stops a test does not test, loosened: a loaded test machine runs late ticks and
+#: the niced simulator may skip cycles (the path is tested, not the machine).
+LOADED_MACHINE = dict(over_budget_in_row=10_000, missed_cycles_allowed=50)
 
 
 @pytest.fixture(scope="module")
@@ -135,8 +138,7 @@ def test_via_franka_sim_end_to_end(tmp_path):
     per-tick cost recorded, and a clean stop at the end."""
     s = load_scenario(SCENARIO, overrides=["duration_s=3"])
     # The path, not the machine: a loaded test machine may run late ticks.
-    config = FrankaControlConfig(over_budget_in_row=10_000, missed_cycles_allowed=50,
-                                 velocity_feedforward_s=0.1)
+    config = FrankaControlConfig(velocity_feedforward_s=0.1, **LOADED_MACHINE)
     result = run_via_franka_sim(s, out_dir=tmp_path, figures=True, replay=False, config=config)
     m = json.loads((tmp_path / "metrics.json").read_text())
     for name in ("signals.npz", "index.html", "scenario.yaml", "diagram.dot"):
@@ -203,7 +205,7 @@ class _FtSource:
 def _run_with(scenario, tmp_path, after, config=None):
     """The controller against a fresh franky-sim with an F/T source hook; returns
     (controller, the FrankaStop raised, the simulator)."""
-    config = config or FrankaControlConfig(velocity_feedforward_s=0.1, over_budget_in_row=10_000)
+    config = config or FrankaControlConfig(velocity_feedforward_s=0.1, **LOADED_MACHINE)
     controller = FrankaController(scenario, config=config)
     with _serve(scenario, tmp_path) as sim:
         robot = connect_robot(sim.host, config, controller.station)
@@ -231,8 +233,8 @@ def test_stale_ft_stops_the_motion(scenario, tmp_path):
 
 
 def test_missed_tick_stops_the_motion(scenario, tmp_path):
-    """The controller's process stalls 20 ms once: libfranka's period shows missed
-    cycles beyond missed_cycles_allowed, and the motion stops."""
+    """The controller's process stalls 50 ms once: libfranka's period shows missed
+    cycles beyond missed_cycles_allowed (the default, 2), and the motion stops."""
     import pylibfranka
 
     stalled = []
@@ -240,13 +242,14 @@ def test_missed_tick_stops_the_motion(scenario, tmp_path):
     def after(t, sim):
         if t >= 0.3 and not stalled:
             stalled.append(t)
-            time.sleep(0.02)
+            time.sleep(0.05)
         return False
 
-    controller, stop, mode = _run_with(scenario, tmp_path, after)
+    config = FrankaControlConfig(velocity_feedforward_s=0.1, over_budget_in_row=10_000)
+    controller, stop, mode = _run_with(scenario, tmp_path, after, config=config)
     assert stop.kind == "missed_tick"
     assert "missed_cycles_allowed" in str(stop)
-    assert stop.t == pytest.approx(stalled[0], abs=0.03)
+    assert stalled and stalled[0] < stop.t <= stalled[0] + 0.06  # libfranka's clock ran on meanwhile
     assert mode == pylibfranka.RobotMode.Idle
 
 
@@ -325,7 +328,7 @@ def test_ft_over_lcm_drives_the_controller_and_its_loss_stops_it(scenario, tmp_p
     """The F/T reading over the LCM channel (lcmt_force_torque) as in a lab: the
     controller runs on it, and when the sensor node goes quiet at 0.6 s the motion
     stops as stale F/T."""
-    config = FrankaControlConfig(velocity_feedforward_s=0.1, over_budget_in_row=10_000)
+    config = FrankaControlConfig(velocity_feedforward_s=0.1, **LOADED_MACHINE)
     controller = FrankaController(scenario, config=config)
     with _serve(scenario, tmp_path) as sim:
         robot = connect_robot(sim.host, config, controller.station)
