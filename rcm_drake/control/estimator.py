@@ -19,6 +19,7 @@ from rcm_drake.control import equations as rm
 from rcm_drake.control.equations import _cross
 from rcm_drake.core.checks import boolean, nonneg, positive, sample_period
 from rcm_drake.core.per_step import all_finite, declare_part_ports, declare_plant_context, plant_context
+from rcm_drake.core.tick_timing import controller_callback
 from rcm_drake.plant import names
 
 __all__ = ["EstimatorConfig", "validate_estimator_config", "RcmForceEstimator", "ESTIMATE_PARTS",
@@ -286,7 +287,7 @@ class RcmForceEstimator(LeafSystem):
                            for name, value in initial.items()}
         self._held = [(self.held_state[name], _part_slices()[name]) for name in ESTIMATE_PARTS]
         self._held_groups = [group for group, _ in self._held]
-        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, controller_callback(self._update))
 
         # Scratch: a plant context per context of this block, posed at the measured
         # robot state by each estimate.
@@ -294,7 +295,7 @@ class RcmForceEstimator(LeafSystem):
         # The whole estimate is one output (one Python callback per step, which the
         # controller splits with a C++ Demultiplexer); the named parts are slices of it.
         self.estimate_output = self.DeclareVectorOutputPort(
-            "estimate", ESTIMATE_SIZE, self._calc_estimate,
+            "estimate", ESTIMATE_SIZE, controller_callback(self._calc_estimate),
             prerequisites_of_calc={self.all_input_ports_ticket(), self.xd_ticket()})
         parts = declare_part_ports(self, self.estimate_output, ESTIMATE_LAYOUT)
         self.f_rcm_case1_output = parts["f_rcm_case1_W"]

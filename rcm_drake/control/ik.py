@@ -21,6 +21,7 @@ from rcm_drake.control import equations as rm
 from rcm_drake.control.gains import GainsConfig, validate_ik_gains
 from rcm_drake.core.checks import bad, is_finite, nonneg, positive, sample_period
 from rcm_drake.core.per_step import all_finite, declare_plant_context, plant_context
+from rcm_drake.core.tick_timing import controller_callback
 from rcm_drake.plant import names
 from rcm_drake.plant.station import InstrumentConfig
 
@@ -193,24 +194,24 @@ class AugmentedJacobianIK(LeafSystem):
         self.sigma_min_state = int(self.DeclareDiscreteState(BasicVector([sigma_min0])))
         #: 1.0 when the last update held the command (hold order or numeric trouble).
         self.held_state = int(self.DeclareDiscreteState(BasicVector([0.0])))
-        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, controller_callback(self._update))
 
         # Scratch: a plant context per context of this block, posed at q_cmd by the
         # update and by the outputs' forward kinematics.
         self._plant_context = declare_plant_context(self, plant, "plant_context")
         self._fk_cache = self.DeclareCacheEntry(
             "ik_forward_kinematics",
-            ValueProducer(allocate=AbstractValue.Make(np.zeros(6)).Clone, calc=self._calc_fk),
+            ValueProducer(allocate=AbstractValue.Make(np.zeros(6)).Clone, calc=controller_callback(self._calc_fk)),
             {self.discrete_state_ticket(DiscreteStateIndex(self.command_state)),
              self.discrete_state_ticket(DiscreteStateIndex(self.eta_state))},
         )
         self.robot_desired_state_output = self.DeclareStateOutputPort("robot_desired_state", DiscreteStateIndex(self.command_state))
         self.eta_output = self.DeclareStateOutputPort("eta", DiscreteStateIndex(self.eta_state))
         self.x_rcm_output = self.DeclareVectorOutputPort(
-            "x_rcm_W", 3, self._calc_x_rcm, prerequisites_of_calc={self._fk_cache.ticket()}
+            "x_rcm_W", 3, controller_callback(self._calc_x_rcm), prerequisites_of_calc={self._fk_cache.ticket()}
         )
         self.x_ins_output = self.DeclareVectorOutputPort(
-            "x_ins_W", 3, self._calc_x_ins, prerequisites_of_calc={self._fk_cache.ticket()}
+            "x_ins_W", 3, controller_callback(self._calc_x_ins), prerequisites_of_calc={self._fk_cache.ticket()}
         )
         self.sigma_min_output = self.DeclareStateOutputPort("sigma_min", DiscreteStateIndex(self.sigma_min_state))
         self.held_output = self.DeclareStateOutputPort("held", DiscreteStateIndex(self.held_state))

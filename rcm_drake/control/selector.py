@@ -32,6 +32,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from rcm_drake.control.estimator import EstimatorConfig
 from rcm_drake.core.checks import bad, boolean, nonneg, positive, sample_period
 from rcm_drake.core.per_step import all_finite, declare_part_ports, sample_index
+from rcm_drake.core.tick_timing import controller_callback
 
 __all__ = ["SelectorConfig", "validate_selector_config", "GammaCaseSelector", "SELECTION_LAYOUT",
            "log_sinhc", "tip_force_llr", "cusum_threshold", "cusum_step", "tip_test_step",
@@ -306,13 +307,13 @@ class GammaCaseSelector(LeafSystem):
         # state group -> its value's index in ``selection`` (SELECTION_LAYOUT)
         self._stored = [(self.case_state, 5), (self.switch_since_state, 4), (self.tip_force_state, 6),
                         (self.onset_cusum_state, 7), (self.release_cusum_state, 8)]
-        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, controller_callback(self._update))
 
         # The per-step computation is ONE output, ``selection`` (SELECTION_LAYOUT): the
         # choice and the state the update stores (one Python callback per step; the
         # controller splits it with a C++ Demultiplexer). The named outputs are slices.
         self.selection_output = self.DeclareVectorOutputPort(
-            "selection", sum(SELECTION_LAYOUT.values()), self._calc_selection,
+            "selection", sum(SELECTION_LAYOUT.values()), controller_callback(self._calc_selection),
             prerequisites_of_calc={self.all_input_ports_ticket(), self.xd_ticket(), self.time_ticket()})
         parts = declare_part_ports(self, self.selection_output, SELECTION_LAYOUT)
         self.f_rcm_hat_output = parts["f_rcm_hat_W"]

@@ -19,6 +19,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from rcm_drake.core.checks import boolean, nonneg, positive, sample_period
 from rcm_drake.core.per_step import declare_part_ports, sample_index
+from rcm_drake.core.tick_timing import controller_callback
 
 __all__ = [
     "SupervisorConfig",
@@ -178,13 +179,13 @@ class SafetySupervisor(LeafSystem):
         self.state_groups = SupervisorState(*(
             int(self.DeclareDiscreteState(BasicVector(list(value) if isinstance(value, tuple) else [value])))
             for value in initial))
-        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, controller_callback(self._update))
 
         # The per-step computation is ONE output, ``supervision`` = [v_rcm_cmd_safe_W
         # (3); hold; status (7)] (one Python callback per step; the controller splits
         # it with a C++ Demultiplexer); the named outputs are slices of it.
         self.supervision_output = self.DeclareVectorOutputPort(
-            "supervision", 4 + N_STATUS, self._calc_supervision,
+            "supervision", 4 + N_STATUS, controller_callback(self._calc_supervision),
             prerequisites_of_calc={self.all_input_ports_ticket(), self.xd_ticket(), self.time_ticket()})
         parts = declare_part_ports(self, self.supervision_output, SUPERVISION_LAYOUT)
         self.v_rcm_cmd_safe_output = parts["v_rcm_cmd_safe_W"]

@@ -8,6 +8,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import CacheEntry, LeafSystem, ValueProducer
 
+from rcm_drake.core.tick_timing import controller_callback
+
 __all__ = ["SAMPLE_TOLERANCE", "sample_index", "all_finite", "declare_scratch", "scratch",
            "declare_plant_context", "plant_context", "declare_part_ports"]
 
@@ -66,7 +68,8 @@ def declare_part_ports(system: LeafSystem, packed, parts: dict) -> dict:
     ``packed``. Returns name -> OutputPort. A block whose per-step computation is one
     packed output (one Python callback per step; the controller splits it with a
     C++ Demultiplexer) keeps its named ports this way; each is computed only when
-    something evaluates it."""
+    something evaluates it (a controller's block: timed by a running TickClock,
+    rcm_drake.core.tick_timing)."""
     ports, k = {}, 0
     for name, n in parts.items():
         if n == 1:
@@ -75,7 +78,7 @@ def declare_part_ports(system: LeafSystem, packed, parts: dict) -> dict:
         else:
             def calc(context, output, sl=slice(k, k + n)):
                 output.SetFromVector(packed.Eval(context)[sl])
-        ports[name] = system.DeclareVectorOutputPort(name, n, calc, prerequisites_of_calc={packed.cache_entry().ticket()})
+        ports[name] = system.DeclareVectorOutputPort(name, n, controller_callback(calc), prerequisites_of_calc={packed.cache_entry().ticket()})
         k += n
     if k != packed.size():
         raise ValueError(f"parts of {packed.get_name()!r} sum to {k}, the port has {packed.size()}")

@@ -5,12 +5,33 @@ A run collects one sample per tick in a :class:`TickTimer` (nanoseconds from
 ``time.perf_counter_ns``, kept in a preallocated array so timing costs no allocation
 in the loop) and writes :func:`tick_statistics` to ``metrics.json`` as
 ``control_tick_us``.
+
+In a Drake simulation the controller's work of one tick is spread over several
+Python callbacks (the blocks' discrete updates and the outputs and caches they
+evaluate), which Drake calls at different points inside ``Simulator.AdvanceTo``.
+A :class:`TickClock` adds them up: each controller callback is declared through
+:func:`controller_callback`, each plant-side one (the station's Python blocks, the
+sensor model, the encoders: what a real robot's hardware does) through
+:func:`plant_callback`. While a clock is running (``with clock.running():``) the
+outermost controller callback of a nest is timed, less the plant callbacks nested
+in it (e.g. the F/T reading with the plant's reaction forces, pulled by the
+estimator's input); the sum over a tick is one sample, closed when a controller
+callback of the next tick (a new context time) starts or when the clock stops.
+Counted: the controller's Python and the Drake calls it makes (kinematics, port
+evaluations, C++ blocks it pulls such as the force low-pass and Demultiplexers).
+Not counted: Drake's event dispatch between the callbacks, the plant step, the
+loggers' own C++ work. Without a running clock a wrapped callback costs one
+attribute read more. One clock runs at a time (per process, single-threaded, as a
+Simulator is).
 """
 import time
+from contextlib import contextmanager
+from functools import update_wrapper
 
 import numpy as np
 
-__all__ = ["TICK_STATISTICS", "tick_statistics", "TickTimer"]
+__all__ = ["TICK_STATISTICS", "tick_statistics", "TickTimer", "TickClock",
+           "controller_callback", "plant_callback"]
 
 #: The keys of ``metrics.json``'s ``control_tick_us`` record.
 TICK_STATISTICS = ("count", "p50", "p99", "max", "mean", "period_us", "over_budget")
@@ -85,3 +106,101 @@ class TickTimer:
             stats.update(count=self._total, max=self._max_ns / 1e3,
                          over_budget=self._over / self._total)
         return stats
+
+
+_perf_ns = time.perf_counter_ns
+
+
+class _Running:
+    """The clock of the simulation now running (None: no timing)."""
+
+    clock = None
+
+
+_running = _Running()
+
+
+class TickClock:
+    """The controller's per-tick cost inside a simulation: the time of its
+    :func:`controller_callback` callbacks per control tick, less the nested
+    :func:`plant_callback` ones (module docstring). ``timer``: the
+    :class:`TickTimer` of the samples (``statistics()`` for metrics.json)."""
+
+    def __init__(self, period_s: float, capacity: int = 1 << 20):
+        self.timer = TickTimer(period_s, capacity)
+        self._tick_t = None  # context time of the open tick
+        self._acc = 0  # ns of the open tick so far
+        self._depth = 0  # 1 inside a timed controller callback
+
+    def _close(self) -> None:
+        if self._tick_t is not None:
+            self.timer.add_ns(self._acc)
+        self._tick_t, self._acc = None, 0
+
+    @contextmanager
+    def running(self):
+        """Time the controller callbacks run inside the ``with`` block (e.g. a
+        ``Simulator.AdvanceTo``); at its end the open tick is closed as a sample."""
+        if _running.clock is not None and _running.clock is not self:
+            raise RuntimeError("another TickClock is running")
+        _running.clock = self
+        try:
+            yield self
+        finally:
+            _running.clock = None
+            self._close()
+
+    def drop_open_tick_from(self, t_end: float) -> None:
+        """Drop the open tick if it is at ``t_end`` or later: a simulation advanced to
+        ``t_end`` ends with the outputs its loggers read there, the start of a tick
+        whose update the run does not reach (Drake leaves the update at ``t_end``
+        pending)."""
+        if self._tick_t is not None and self._tick_t >= t_end:
+            self._tick_t, self._acc = None, 0
+
+    def statistics(self) -> dict:
+        """:func:`tick_statistics` of the ticks so far (``control_tick_us``)."""
+        return self.timer.statistics()
+
+
+def controller_callback(fn):
+    """``fn`` (a LeafSystem callback whose first argument is the context) timed as
+    the controller's work by the running :class:`TickClock`; the callback itself
+    when none runs."""
+    running = _running
+
+    def timed(context, *args):
+        clock = running.clock
+        if clock is None or clock._depth:
+            return fn(context, *args)  # no clock, or nested: the outermost counts
+        t = context.get_time()
+        if t != clock._tick_t:
+            clock._close()
+            clock._tick_t = t
+        clock._depth = 1
+        t0 = _perf_ns()
+        try:
+            return fn(context, *args)
+        finally:
+            clock._acc += _perf_ns() - t0
+            clock._depth = 0
+
+    return update_wrapper(timed, fn)
+
+
+def plant_callback(fn):
+    """``fn`` (a plant-side LeafSystem callback: the station's, a sensor's) excluded
+    from the controller's time when a controller callback pulls it in."""
+    running = _running
+
+    def excluded(*args):
+        clock = running.clock
+        if clock is None or not clock._depth:
+            return fn(*args)
+        t0 = _perf_ns()
+        try:
+            return fn(*args)
+        finally:
+            clock._acc -= _perf_ns() - t0
+
+    return update_wrapper(excluded, fn)

@@ -193,6 +193,9 @@ GROUP_METRICS = {
     "inputs": ("what the controller had (measured, or the ideal choices listed)", ""),
     "eta": ("eta: the RCM point's place along the shaft (0 at x_ee, 1 at x_ins)", "-"),
     "contact": ("scripted tip contact", ""),
+    "control_tick_us": ("the controller's wall time per control tick (its Python blocks and the "
+                        "Drake calls they make, not the plant): count, percentiles, the period "
+                        "and the fraction of ticks over it", "us"),
 }
 SKIP_METRICS = {"events", "t_start_s", "t_end_s", "non_finite_signals"}
 
@@ -305,12 +308,26 @@ def at_a_glance(metrics: dict) -> str:
              ("tip error, max", stat("tip_error_mm", "max"), "mm"),
              ("RCM force estimate error, rms", stat("f_rcm_estimate_error_N", "rms"), "N"),
              ("events", len(metrics.get("events") or []), ""),
-             ("real-time factor", metrics.get("real_time_factor"), "x")]
+             ("real-time factor", metrics.get("real_time_factor"), "x"),
+             ("control tick, p99", (metrics.get("control_tick_us") or {}).get("p99"), "us")]
     cells = "".join(f'<div class="kv"><div class="v">{html.escape(_num(v))}'
                     f'<span class="u"> {html.escape(u)}</span></div>'
                     f'<div class="k">{html.escape(k)}</div></div>'
                     for k, v, u in items if v is not None)
     return f'<div class="glance">{cells}</div>'
+
+
+def tick_cost_sentence(tick: dict | None) -> str | None:
+    """metrics.json's ``control_tick_us`` as one sentence (None without it)."""
+    if not tick or not tick.get("count"):
+        return None
+    over = tick.get("over_budget")
+    return (f"Controller cost per control tick ({tick['count']} ticks): p50 {_num(tick.get('p50'))} us, "
+            f"p99 {_num(tick.get('p99'))} us, max {_num(tick.get('max'))} us against a period of "
+            f"{_num(tick.get('period_us'))} us; {_num(100 * over if over is not None else None)} % "
+            "of the ticks over it. The wall time of the controller's Python blocks and the "
+            "Drake calls they make, not the plant's; on a shared machine the max includes "
+            "the process being descheduled.")
 
 
 def events_table(events: list, replay: bool) -> str:
@@ -434,6 +451,10 @@ def write_run_report(out_dir: Path, scenario: Scenario, metrics: dict | None = N
 
     parts.append("<h2>Metrics</h2>")
     parts.append(metrics_tables(metrics))
+
+    tick = tick_cost_sentence(metrics.get("control_tick_us"))
+    if tick:
+        parts.append(f'<p class="note" id="control-tick">{html.escape(tick)}</p>')
 
     parts.append("<h2>Events</h2>")
     parts.append(events_table(metrics.get("events") or [], replay))

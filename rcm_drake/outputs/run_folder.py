@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import sys
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,31 +48,36 @@ def make_simulator(loop: ClosedLoop) -> Simulator:
 
 
 def simulate(loop: ClosedLoop, progress: bool = False):
-    """Run the loop's diagram for the scenario's duration (:func:`make_simulator`).
-    Returns (context, wall seconds of the simulation proper)."""
+    """Run the loop's diagram for the scenario's duration (:func:`make_simulator`),
+    with the controller's per-tick cost on the loop's ``tick_clock`` (when it has
+    one). Returns (context, wall seconds of the simulation proper)."""
     simulator = make_simulator(loop)
     context = simulator.get_mutable_context()
-    simulator.Initialize()
     duration = loop.scenario.duration_s
     chunk = max(duration / 50, 0.1)
-    wall0 = time.perf_counter()
-    t = 0.0
-    last_report = -1
-    while t < duration - 1e-12:
-        t = min(t + chunk, duration)
-        simulator.AdvanceTo(t)
-        if progress:
-            wall = time.perf_counter() - wall0
-            pct = int(100 * t / duration)
-            if sys.stderr.isatty():
-                bar = "=" * (pct // 4)
-                sys.stderr.write(f"\r  [{bar:<25}] {pct:3d}%  t = {t:6.2f} / {duration:g} s"
-                                 f"  {t / max(wall, 1e-9):5.1f}x real time")
-                sys.stderr.flush()
-            elif pct // 25 > last_report:
-                last_report = pct // 25
-                print(f"  {pct:3d}%  t = {t:.2f} / {duration:g} s  "
-                      f"{t / max(wall, 1e-9):.1f}x real time", file=sys.stderr)
+    # One clock over the run (its first tick's outputs are computed by Initialize).
+    with loop.tick_clock.running() if loop.tick_clock is not None else nullcontext():
+        simulator.Initialize()
+        wall0 = time.perf_counter()
+        t = 0.0
+        last_report = -1
+        while t < duration - 1e-12:
+            t = min(t + chunk, duration)
+            simulator.AdvanceTo(t)
+            if progress:
+                wall = time.perf_counter() - wall0
+                pct = int(100 * t / duration)
+                if sys.stderr.isatty():
+                    bar = "=" * (pct // 4)
+                    sys.stderr.write(f"\r  [{bar:<25}] {pct:3d}%  t = {t:6.2f} / {duration:g} s"
+                                     f"  {t / max(wall, 1e-9):5.1f}x real time")
+                    sys.stderr.flush()
+                elif pct // 25 > last_report:
+                    last_report = pct // 25
+                    print(f"  {pct:3d}%  t = {t:.2f} / {duration:g} s  "
+                          f"{t / max(wall, 1e-9):.1f}x real time", file=sys.stderr)
+        if loop.tick_clock is not None:
+            loop.tick_clock.drop_open_tick_from(context.get_time())
     wall = time.perf_counter() - wall0
     if progress and sys.stderr.isatty():
         sys.stderr.write("\n")
@@ -90,6 +96,8 @@ def run_scenario(scenario: Scenario, out_dir: Path | None = None, progress: bool
     signals = collect_signals(loop, context)
     metrics = compute_metrics(signals, sim_s=scenario.duration_s, wall_s=wall)
     metrics["events"] = events(scenario, signals)
+    if loop.tick_clock is not None:
+        metrics["control_tick_us"] = loop.tick_clock.statistics()
     metrics["inputs"] = controller_inputs_record(
         scenario, loop.blocks.get("rcm_law"), truth_reads=ground_truth_reads(loop.diagram, loop.station))
     result = RunResult(scenario=scenario, signals=signals, metrics=metrics, loop=loop)

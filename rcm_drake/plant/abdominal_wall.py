@@ -17,6 +17,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem, NumericParameterI
 
 from rcm_drake.core.checks import bad, nonneg, vec
 from rcm_drake.core.per_step import declare_scratch, scratch
+from rcm_drake.core.tick_timing import plant_callback
 from rcm_drake.plant import names
 
 
@@ -207,21 +208,21 @@ class AbdominalWall(LeafSystem):
         # computation, evaluated only when one of them is.
         forces_model = AbstractValue.Make([ExternallyAppliedSpatialForce()])
         self.spatial_forces_output = self.DeclareAbstractOutputPort(
-            "spatial_forces", lambda: forces_model.Clone(), self._calc_forces,
+            "spatial_forces", lambda: forces_model.Clone(), plant_callback(self._calc_forces),
             prerequisites_of_calc=inputs)
         self._cache = self.DeclareCacheEntry(
             "wall", ValueProducer(allocate=AbstractValue.Make(np.zeros(12)).Clone,
-                                  calc=self._calc_cache),
+                                  calc=plant_callback(self._calc_cache)),
             prerequisites_of_calc=inputs)
         for k, name in enumerate(("port_force_W", "tip_force_W", "trocar_position_W",
                                   "port_point_W")):
             port = self.DeclareVectorOutputPort(
-                name, 3, lambda c, out, sl=slice(3 * k, 3 * k + 3): out.SetFromVector(
-                    self._cache.Eval(c)[sl]),
+                name, 3, plant_callback(lambda c, out, sl=slice(3 * k, 3 * k + 3): out.SetFromVector(
+                    self._cache.Eval(c)[sl])),
                 prerequisites_of_calc={self._cache.ticket()})
             setattr(self, name.replace("_W", "") + "_output", port)
         self.K_env_output = self.DeclareVectorOutputPort(
-            "K_env_W", 3, lambda c, out: out.SetFromVector(self._gains(c)[0]),
+            "K_env_W", 3, plant_callback(lambda c, out: out.SetFromVector(self._gains(c)[0])),
             prerequisites_of_calc={self.time_ticket()})
 
     def _gains(self, context):

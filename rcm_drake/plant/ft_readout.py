@@ -6,6 +6,7 @@ from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import LeafSystem
 
+from rcm_drake.core.tick_timing import plant_callback
 from rcm_drake.plant import names
 
 
@@ -30,7 +31,7 @@ class FtSensor(LeafSystem):
         # Depends on the input only (not on time: no recomputation when only
         # the time changes).
         self.wrench_output = self.DeclareVectorOutputPort(
-            "ft_wrench_S", 6, self._calc,
+            "ft_wrench_S", 6, plant_callback(self._calc),
             prerequisites_of_calc={self.reaction_forces_input.ticket()})
 
     def _calc(self, context, output):

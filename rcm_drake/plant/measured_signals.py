@@ -26,6 +26,8 @@ import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Adder, ConstantVectorSource, Demultiplexer, LinearSystem, Multiplexer
 
+from rcm_drake.core.tick_timing import plant_callback
+
 __all__ = ["DEFAULT_POSITION_RESOLUTION_RAD", "EncoderQuantiser", "velocity_estimator",
            "velocity_filter_alpha", "MeasuredJointSignals"]
 
@@ -71,7 +73,7 @@ class EncoderQuantiser(LeafSystem):
         self.resolution = float(resolution_rad)
         self.q_input = self.DeclareVectorInputPort("q", n)
         self.q_measured_output = self.DeclareVectorOutputPort(
-            "q_measured", n, self._calc, prerequisites_of_calc={self.q_input.ticket()})
+            "q_measured", n, plant_callback(self._calc), prerequisites_of_calc={self.q_input.ticket()})
 
     def _calc(self, context, output):
         q = self.q_input.Eval(context)

@@ -49,6 +49,7 @@ from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.framework import LeafSystem
 
 from rcm_drake.core.checks import bad, boolean, nonneg, one_of, positive, vec, vec3
+from rcm_drake.core.tick_timing import plant_callback
 from rcm_drake.plant import names
 
 __all__ = ["TissueConfig", "TipContactConfig", "validate_tissue_config", "validate_tip_contact_config",
@@ -283,7 +284,7 @@ class TipContactForce(LeafSystem):
         self.contact_results_input = self.DeclareAbstractInputPort(
             "contact_results", AbstractValue.Make(ContactResults()))
         self.scripted_tip_force_input = self.DeclareVectorInputPort("scripted_tip_force_W", 3)
-        self.tip_force_output = self.DeclareVectorOutputPort("tip_force_W", 3, self._calc)
+        self.tip_force_output = self.DeclareVectorOutputPort("tip_force_W", 3, plant_callback(self._calc))
 
     def _calc(self, context, output):
         f = self.scripted_tip_force_input.Eval(context).copy()

@@ -31,6 +31,7 @@ from pydrake.systems.primitives import Demultiplexer, LinearSystem, PassThrough,
 
 from rcm_drake.core.checks import bad, boolean, integer, is_number, nonneg, positive, sample_period, vec
 from rcm_drake.core.per_step import all_finite, sample_index
+from rcm_drake.core.tick_timing import plant_callback
 
 __all__ = [
     "Dropout",
@@ -286,7 +287,7 @@ class FtReadout(LeafSystem):
         self.noise_input = self.DeclareVectorInputPort("noise", 6) if noisy else None
         self.last_reading_input = self.DeclareVectorInputPort("last_reading", 6) if self._dropouts else None
         calc = self._calc if p.enabled else self._calc_passthrough
-        self.reading_and_status_output = self.DeclareVectorOutputPort("reading_and_status", 9, calc)
+        self.reading_and_status_output = self.DeclareVectorOutputPort("reading_and_status", 9, plant_callback(calc))
 
     @staticmethod
     def _active(intervals, k):

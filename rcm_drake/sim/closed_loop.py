@@ -16,6 +16,7 @@ from pydrake.systems.primitives import (
 )
 
 from rcm_drake.control.inputs import wire_controller_inputs
+from rcm_drake.core.tick_timing import TickClock
 from rcm_drake.plant.robots import robot_label
 from rcm_drake.plant.station import RcmStation, port_geometry
 from rcm_drake.scenario import Scenario, station_config
@@ -43,6 +44,9 @@ class ClosedLoop:
     #: The servo model of the controller's derived accelerations (a ServoModel: the
     #: start-up identification's, the nominal one or the file's); None without one.
     servo_model: object = None
+    #: The controller's per-tick cost (rcm_drake.core.tick_timing.TickClock): a run
+    #: simulates inside ``tick_clock.running()``; None without a controller.
+    tick_clock: TickClock | None = None
 
 
 def seed_context(system, root_context: Context, seed: int) -> None:
@@ -186,7 +190,14 @@ def build_closed_loop(scenario: Scenario, log: bool = True, meshcat=None) -> Clo
     diagram = builder.Build()
     diagram.set_name(f"rcm_closed_loop_{robot_label(s.robot)}_{s.controller}")
     return ClosedLoop(diagram=diagram, station=station, blocks=blocks,
-                      loggers=loggers, scenario=s, initializers=initializers, servo_model=servo_model)
+                      loggers=loggers, scenario=s, initializers=initializers, servo_model=servo_model,
+                      tick_clock=tick_clock_for(s))
+
+
+def tick_clock_for(scenario: Scenario) -> TickClock:
+    """A TickClock at the scenario's control period, sized for its ticks."""
+    ticks = int(round(scenario.duration_s / scenario.control_period_s)) + 2
+    return TickClock(scenario.control_period_s, capacity=min(ticks, 1 << 22))
 
 
 def build_plant_only(scenario: Scenario) -> ClosedLoop:

@@ -12,6 +12,7 @@ from pydrake.systems.framework import LeafSystem
 from rcm_drake.control import equations as rm
 from rcm_drake.control.laws.interface import ZERO3, NoSettings, declare_law_inputs, declare_settings
 from rcm_drake.core.per_step import all_finite
+from rcm_drake.core.tick_timing import controller_callback
 
 __all__ = ["AdmittanceLaw", "make_adaptive_law", "check_gain", "gain_times_perp"]
 
@@ -57,7 +58,7 @@ class AdmittanceLaw(LeafSystem):
         self.f_rcm_desired_input = self.DeclareVectorInputPort("f_rcm_desired_W", 3)
         self.d_ins_input = ports["d_ins_W"]
         self.v_rcm_cmd_output = self.DeclareVectorOutputPort(
-            "v_rcm_cmd_W", 3, self._calc, prerequisites_of_calc={self.all_input_ports_ticket()}
+            "v_rcm_cmd_W", 3, controller_callback(self._calc), prerequisites_of_calc={self.all_input_ports_ticket()}
         )
 
     def _calc(self, context, output):

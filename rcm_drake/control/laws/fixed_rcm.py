@@ -11,6 +11,7 @@ from pydrake.systems.framework import LeafSystem
 from rcm_drake.control.laws.admittance import check_gain, gain_times_perp
 from rcm_drake.control.laws.interface import ZERO3, NoSettings, declare_law_inputs, declare_settings
 from rcm_drake.core.per_step import all_finite
+from rcm_drake.core.tick_timing import controller_callback
 from rcm_drake.plant.station import port_geometry
 
 __all__ = ["FixedRcmLaw", "make_fixed_rcm_law"]
@@ -38,7 +39,7 @@ class FixedRcmLaw(LeafSystem):
         self.x_rcm_input = ports["x_rcm_W"]
         self.d_ins_input = ports["d_ins_W"]
         self.v_rcm_cmd_output = self.DeclareVectorOutputPort(
-            "v_rcm_cmd_W", 3, self._calc, prerequisites_of_calc={self.all_input_ports_ticket()}
+            "v_rcm_cmd_W", 3, controller_callback(self._calc), prerequisites_of_calc={self.all_input_ports_ticket()}
         )
 
     def _calc(self, context, output):

@@ -26,6 +26,7 @@ from rcm_drake.control.laws.interface import (
     load_law_settings,
 )
 from rcm_drake.core.checks import ScenarioError, bad, nonneg, positive
+from rcm_drake.core.tick_timing import controller_callback
 from rcm_drake.sensing.trocar_tracker import TrackerConfig, validate_tracker_config
 
 __all__ = ["OracleConfig", "validate_oracle_config", "oracle_velocity", "OracleLaw",
@@ -89,7 +90,7 @@ class OracleLaw(LeafSystem):
         self._x_m, self._v_m = ports["x_trocar_measured_W"], ports["v_trocar_measured_W"]
         self._x_rcm = ports["x_rcm_W"]
         self.v_rcm_cmd_output = self.DeclareVectorOutputPort(
-            LAW_OUTPUT, 3, self._calc,
+            LAW_OUTPUT, 3, controller_callback(self._calc),
             prerequisites_of_calc={self._x_m.ticket(), self._v_m.ticket(), self._x_rcm.ticket()})
 
     def _calc(self, context, output):

@@ -55,6 +55,7 @@ from rcm_drake.control.laws.interface import (
     load_law_settings,
 )
 from rcm_drake.core.checks import ScenarioError, bad, nonneg, positive
+from rcm_drake.core.tick_timing import controller_callback
 from rcm_drake.plant.station import port_geometry
 from rcm_drake.sensing.trocar_tracker import TrackerConfig, validate_tracker_config
 
@@ -153,7 +154,7 @@ class HybridLaw(LeafSystem):
         self._obs = {name: self.DeclareVectorInputPort(name, size) for name, size in sizes.items()}
         self._rejected = OBSERVER_STATUS_NAMES.index("rejected")
         self.v_rcm_cmd_output = self.DeclareVectorOutputPort(
-            LAW_OUTPUT, 3, self._calc, prerequisites_of_calc={self.all_input_ports_ticket()})
+            LAW_OUTPUT, 3, controller_callback(self._calc), prerequisites_of_calc={self.all_input_ports_ticket()})
 
     def _calc(self, context, output):
         ev = {name: port.Eval(context) for name, port in self._obs.items()}

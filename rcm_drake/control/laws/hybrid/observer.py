@@ -119,6 +119,7 @@ from rcm_drake.control.laws.hybrid.wall_identification import (
 )
 from rcm_drake.control.laws.interface import declare_law_inputs
 from rcm_drake.core.checks import ScenarioError, bad, in_range, nonneg, one_of, positive
+from rcm_drake.core.tick_timing import controller_callback
 from rcm_drake.sensing.sensor_model import lowpass_alpha
 from rcm_drake.sensing.trocar_tracker import frame_steps, validate_tracker_config
 
@@ -371,15 +372,15 @@ class TrocarObserver(LeafSystem):
         self._filters = self.DeclareDiscreteState(BasicVector(np.zeros(2 * self._nf + 13)))
         self._status = self.DeclareDiscreteState(BasicVector(np.zeros(len(OBSERVER_STATUS_NAMES))))
         self._frame = self.DeclareDiscreteState(BasicVector([-1.0]))  # last tracker frame fused
-        self.DeclarePeriodicDiscreteUpdateEvent(T, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(T, 0.0, controller_callback(self._update))
 
         xd = {self.xd_ticket()}
 
         def state_port(name, group, sl):
             size = sl.stop - sl.start
             return self.DeclareVectorOutputPort(
-                name, size, lambda ctx, out: out.SetFromVector(
-                    ctx.get_discrete_state(group).value()[sl]), prerequisites_of_calc=xd)
+                name, size, controller_callback(lambda ctx, out: out.SetFromVector(
+                    ctx.get_discrete_state(group).value()[sl])), prerequisites_of_calc=xd)
 
         self.x_trocar_hat_output = state_port("x_trocar_hat_W", self._trocar, slice(0, 3))
         self.v_trocar_hat_output = state_port("v_trocar_hat_W", self._trocar, slice(3, 6))
@@ -389,18 +390,18 @@ class TrocarObserver(LeafSystem):
         self.status_output = state_port("observer_status", self._status,
                                         slice(0, len(OBSERVER_STATUS_NAMES)))
         self.position_variance_output = self.DeclareVectorOutputPort(
-            "trocar_position_variance", 2, self._calc_position_variance,
+            "trocar_position_variance", 2, controller_callback(self._calc_position_variance),
             prerequisites_of_calc={self.xd_ticket(), self._in["d_ins_W"].ticket()})
         self._exc_cache = self.DeclareCacheEntry(
             "excitation", ValueProducer(allocate=AbstractValue.Make(np.zeros(6)).Clone,
-                                        calc=self._calc_excitation),
+                                        calc=controller_callback(self._calc_excitation)),
             {self.time_ticket(), self._in["d_ins_W"].ticket()})
         exc = {self._exc_cache.ticket()}
         self.x_excitation_output = self.DeclareVectorOutputPort(
-            "x_excitation_W", 3, lambda ctx, out: out.SetFromVector(self._exc_cache.Eval(ctx)[:3]),
+            "x_excitation_W", 3, controller_callback(lambda ctx, out: out.SetFromVector(self._exc_cache.Eval(ctx)[:3])),
             prerequisites_of_calc=exc)
         self.v_excitation_output = self.DeclareVectorOutputPort(
-            "v_excitation_W", 3, lambda ctx, out: out.SetFromVector(self._exc_cache.Eval(ctx)[3:]),
+            "v_excitation_W", 3, controller_callback(lambda ctx, out: out.SetFromVector(self._exc_cache.Eval(ctx)[3:])),
             prerequisites_of_calc=exc)
 
     # -- helpers ------------------------------------------------------------
