@@ -11,7 +11,6 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     Demultiplexer,
-    LogVectorOutput,
     TrajectorySource,
 )
 
@@ -26,6 +25,7 @@ from rcm_drake.sensing.trocar_tracker import TrocarTracker
 from rcm_drake.sim.controller import RcmController
 from rcm_drake.sim.identification import servo_model_for
 from rcm_drake.sim.live_view import add_live_view
+from rcm_drake.sim.signals import SignalLogger
 
 
 @dataclass
@@ -35,7 +35,7 @@ class ClosedLoop:
     diagram: Diagram
     station: RcmStation
     blocks: dict  # name -> LeafSystem (inside the controller)
-    loggers: dict  # signal name -> VectorLogSink
+    loggers: dict  # signal name -> its log (sim.signals.LoggedSignal: FindLog(root context))
     scenario: Scenario
     #: Called with the root context before the simulation starts: each draws the
     #: random state of one random system (the sensor model's noise, a tracker's)
@@ -177,14 +177,18 @@ def build_closed_loop(scenario: Scenario, log: bool = True, meshcat=None) -> Clo
     loggers = {}
     if log:
         logged = dict(LOGGED, **{name: ("controller", name) for name in controller.law_outputs})
+        outputs = {}
         for name, (key, port) in logged.items():
             system = systems.get(key)
             if system is None or (port and not system.HasOutputPort(port)):
                 continue  # an optional block this scenario does not use
-            out = system.GetOutputPort(port) if port else system.get_output_port()
-            sink = LogVectorOutput(out, builder, s.output.log_period_s)
-            sink.set_name(f"log_{name}")
-            loggers[name] = sink
+            outputs[name] = system.GetOutputPort(port) if port else system.get_output_port()
+        # One log for every signal (sim.signals.SignalLogger), read by name.
+        logger = builder.AddSystem(SignalLogger({name: out.size() for name, out in outputs.items()},
+                                                s.output.log_period_s))
+        for name, out in outputs.items():
+            builder.Connect(out, logger.GetInputPort(name))
+        loggers = logger.signals
     if meshcat is not None:
         add_live_view(builder, systems, meshcat, s.trocar_motion)
     diagram = builder.Build()

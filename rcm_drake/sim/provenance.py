@@ -22,6 +22,7 @@ from rcm_drake.plant.measured_signals import MeasuredJointSignals
 from rcm_drake.sensing.sensor_model import FtSensorModel
 from rcm_drake.sensing.trocar_tracker import TrocarTracker
 from rcm_drake.sim.live_view import RcmSceneLive
+from rcm_drake.sim.signals import SignalLogger
 
 __all__ = ["controller_inputs_record", "tracker_record", "ground_truth_reads",
            "GROUND_TRUTH_PORTS", "TRUTH_READERS"]
@@ -36,7 +37,7 @@ GROUND_TRUTH_PORTS = ("robot_state", "robot_acceleration", "port_force_W", "tip_
 #: What may read them: the loggers (for the metrics), the instruments that measure them
 #: (the joint signals a driver measures, the F/T sensor model, a trocar tracker) and
 #: the live view.
-TRUTH_READERS = (VectorLogSink, MeasuredJointSignals, FtSensorModel, TrocarTracker,
+TRUTH_READERS = (VectorLogSink, SignalLogger, MeasuredJointSignals, FtSensorModel, TrocarTracker,
                  RcmSceneLive, MeshcatVisualizer)
 
 

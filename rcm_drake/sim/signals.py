@@ -3,11 +3,13 @@ from logged data: the closed loop's own loggers (:func:`collect_signals`) or the
 sides of an LCM run (the drivers' and the controller's loggers, a log's messages:
 :func:`assemble_signals`). The names are those of the closed loop's ``LOGGED``."""
 import numpy as np
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
 from rcm_drake.plant import names
 
 __all__ = ["shaft_kinematics", "tool_kinematics", "signals_npz", "collect_signals",
-           "assemble_signals", "GROUND_TRUTH_SIGNALS"]
+           "assemble_signals", "GROUND_TRUTH_SIGNALS", "SignalLogger", "LoggedSignal"]
 
 #: Signals only the plant (or a simulated driver's truth channel) provides (NaN without).
 GROUND_TRUTH_SIGNALS = ("x_trocar_W", "f_port_W", "f_tip_W", "port_point_W")
@@ -87,3 +89,49 @@ def assemble_signals(station, t, plant_side: dict, control_side: dict) -> dict:
     truth when a truth channel had it, extras) and ``control_side`` (the controller's
     logged outputs, tip_desired, robot_desired_state), by :func:`signals_npz`."""
     return signals_npz(station, t, {**plant_side, **control_side})
+
+
+class SignalLogger(Diagram):
+    """Every logged signal of a run in one Drake log: one input per signal (named as
+    the signal, of its size) into a ``Multiplexer`` and one ``VectorLogSink`` publishing
+    every ``period`` s. The same samples as one sink per signal, at a fraction of the
+    cost per step (Drake's per-system event and cache work is paid once, not per
+    signal). ``signals``: name -> :class:`LoggedSignal`, what a run reads its logs from.
+    """
+
+    def __init__(self, sizes: dict, period: float):
+        Diagram.__init__(self)
+        builder = DiagramBuilder()
+        mux = builder.AddNamedSystem("stack", Multiplexer(list(sizes.values())))
+        self.sink = builder.AddNamedSystem("log", VectorLogSink(mux.get_output_port().size(), period))
+        builder.Connect(mux.get_output_port(), self.sink.get_input_port())
+        self.signals, k = {}, 0
+        for i, (name, size) in enumerate(sizes.items()):
+            builder.ExportInput(mux.get_input_port(i), name)
+            self.signals[name] = LoggedSignal(self.sink, slice(k, k + size))
+            k += size
+        builder.BuildInto(self)
+        self.set_name("signal_log")
+
+
+class LoggedSignal:
+    """One signal of a :class:`SignalLogger`: ``FindLog(root_context)`` gives its log
+    (``sample_times()``, ``data()``: its rows of the combined log), as a
+    ``VectorLogSink``'s ``FindLog`` does."""
+
+    def __init__(self, sink: VectorLogSink, rows: slice):
+        self._sink, self._rows = sink, rows
+
+    def FindLog(self, root_context):
+        return _SignalLog(self._sink.FindLog(root_context), self._rows)
+
+
+class _SignalLog:
+    def __init__(self, log, rows: slice):
+        self._log, self._rows = log, rows
+
+    def sample_times(self):
+        return self._log.sample_times()
+
+    def data(self):
+        return self._log.data()[self._rows]
