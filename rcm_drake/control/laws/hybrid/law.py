@@ -105,7 +105,7 @@ def hybrid_velocity(f, d, x_rcm, x_hat, v_hat, x_exc, v_exc, var_lat, var_ax, K_
     ``rejected``: the observer rejected the force as an outlier, the admittance term
     is left out. Zero when the result would be non-finite or d is zero."""
     d = np.asarray(d, float)
-    norm = np.linalg.norm(d)
+    norm = math.sqrt(d.dot(d))  # np.linalg.norm's own sum, without its checks
     if not (math.isfinite(norm) and norm > 0):
         return np.zeros(3)
     n = d / norm
@@ -119,7 +119,7 @@ def hybrid_velocity(f, d, x_rcm, x_hat, v_hat, x_exc, v_exc, var_lat, var_ax, K_
     v_lat = u - (u @ n) * n
     v_ax = w_ax * ((v_hat @ n) + config.K_axial * (e @ n)) * n
     v = v_lat + v_ax
-    return v if np.all(np.isfinite(v)) else np.zeros(3)
+    return v if np.isfinite(v).all() else np.zeros(3)
 
 
 #: The observer's outputs the closed loop logs.
@@ -161,7 +161,7 @@ class HybridLaw(LeafSystem):
         f = self._law["f_rcm_hat_W"].Eval(context)
         d = self._law["d_ins_W"].Eval(context)
         x_rcm = self._law["x_rcm_W"].Eval(context)
-        if not np.all(np.isfinite(np.concatenate([f, d, x_rcm] + list(ev.values())))):
+        if not np.isfinite(np.concatenate([f, d, x_rcm] + list(ev.values()))).all():
             output.SetFromVector(np.zeros(3))
             return
         var = ev["trocar_position_variance"]

@@ -289,8 +289,8 @@ class TrocarObserver(LeafSystem):
     ``d_ins_W``); and, from the time and ``d_ins_W``: ``x_excitation_W``,
     ``v_excitation_W`` (3 each: the excitation the hybrid law adds to its target).
 
-    Discrete state groups: ``trocar`` (9: [x_T; v_T; a_T]), ``trocar_covariance``
-    (81), ``wall`` (2: K_hat, B_hat), ``wall_sums`` (9: Re/Im S_fz, Re/Im S_xz, W2,
+    Discrete state groups: ``trocar`` (3 groups of 3: x_T, v_T, a_T), ``trocar_covariance``
+    (81), ``wall`` (2 groups of 1: K_hat, B_hat), ``wall_sums`` (9: Re/Im S_fz, Re/Im S_xz, W2,
     W1 = sum lam^j, Re/Im of the demodulated residual, its mean power), ``detector`` (2: Re/Im of
     the fast demodulation), ``filters`` (2 x 2 x 6 high-pass states for f and x_c, the
     low-passed x_c (3), x_c and f at the (re)start (3 + 3), the number of
@@ -363,9 +363,12 @@ class TrocarObserver(LeafSystem):
         s0 = np.concatenate((self._x_T0, np.zeros(6)))
         P0 = np.diag([c.initial_position_std_m**2] * 3 + [c.initial_velocity_std_m_s**2] * 3
                      + [c.initial_acceleration_std_m_s2**2] * 3)
-        self._trocar = self.DeclareDiscreteState(BasicVector(s0))
+        # One group per output read every step (x_T, v_T, a_T, K_hat, B_hat, status): the
+        # outputs are then Drake's state output ports (no Python callback).
+        self._trocar = [self.DeclareDiscreteState(BasicVector(s0[i:i + 3])) for i in (0, 3, 6)]
         self._cov = self.DeclareDiscreteState(BasicVector(P0.ravel()))
-        self._wall = self.DeclareDiscreteState(BasicVector([c.K_env_initial, c.B_env_initial]))
+        self._wall = [self.DeclareDiscreteState(BasicVector([value]))
+                      for value in (c.K_env_initial, c.B_env_initial)]
         self._sums = self.DeclareDiscreteState(BasicVector(np.zeros(9)))
         self._det = self.DeclareDiscreteState(BasicVector(np.zeros(2)))
         self._nf = _N_SOS * 2 * 3
@@ -374,21 +377,15 @@ class TrocarObserver(LeafSystem):
         self._frame = self.DeclareDiscreteState(BasicVector([-1.0]))  # last tracker frame fused
         self.DeclarePeriodicDiscreteUpdateEvent(T, 0.0, controller_callback(self._update))
 
-        xd = {self.xd_ticket()}
+        def state_port(name, group):
+            return self.DeclareStateOutputPort(name, group)
 
-        def state_port(name, group, sl):
-            size = sl.stop - sl.start
-            return self.DeclareVectorOutputPort(
-                name, size, controller_callback(lambda ctx, out: out.SetFromVector(
-                    ctx.get_discrete_state(group).value()[sl])), prerequisites_of_calc=xd)
-
-        self.x_trocar_hat_output = state_port("x_trocar_hat_W", self._trocar, slice(0, 3))
-        self.v_trocar_hat_output = state_port("v_trocar_hat_W", self._trocar, slice(3, 6))
-        self.a_trocar_hat_output = state_port("a_trocar_hat_W", self._trocar, slice(6, 9))
-        self.K_env_hat_output = state_port("K_env_hat", self._wall, slice(0, 1))
-        self.B_env_hat_output = state_port("B_env_hat", self._wall, slice(1, 2))
-        self.status_output = state_port("observer_status", self._status,
-                                        slice(0, len(OBSERVER_STATUS_NAMES)))
+        self.x_trocar_hat_output = state_port("x_trocar_hat_W", self._trocar[0])
+        self.v_trocar_hat_output = state_port("v_trocar_hat_W", self._trocar[1])
+        self.a_trocar_hat_output = state_port("a_trocar_hat_W", self._trocar[2])
+        self.K_env_hat_output = state_port("K_env_hat", self._wall[0])
+        self.B_env_hat_output = state_port("B_env_hat", self._wall[1])
+        self.status_output = state_port("observer_status", self._status)
         self.position_variance_output = self.DeclareVectorOutputPort(
             "trocar_position_variance", 2, controller_callback(self._calc_position_variance),
             prerequisites_of_calc={self.xd_ticket(), self._in["d_ins_W"].ticket()})
@@ -408,7 +405,7 @@ class TrocarObserver(LeafSystem):
     def _axis(self, context):
         """Unit shaft axis from d_ins_W, or None if degenerate/non-finite."""
         d = self._in["d_ins_W"].Eval(context)
-        norm = float(np.linalg.norm(d))
+        norm = math.sqrt(d.dot(d))  # np.linalg.norm's own sum, without its checks
         if not (math.isfinite(norm) and norm > 1e-9):
             return None
         return d / norm
@@ -472,7 +469,7 @@ class TrocarObserver(LeafSystem):
         if j < 0 or j <= last:
             return s, P, last
         x_m = self._in["x_trocar_measured_W"].Eval(context)
-        if not np.all(np.isfinite(x_m)):
+        if not np.isfinite(x_m).all():
             return s, P, float(j)
         y, h = tracker_axial_measurement(x_m, n, self._trk_latency + t - t_frame)
         S = float(h @ P @ h) + self._trk_r
@@ -483,9 +480,10 @@ class TrocarObserver(LeafSystem):
 
     def _update(self, context, discrete_state):
         c = self.config
-        s_old = context.get_discrete_state(self._trocar).value()
+        xd = context.get_discrete_state()
+        s_old = np.concatenate([xd.get_value(group) for group in self._trocar])
         P_old = context.get_discrete_state(self._cov).value().reshape(9, 9)
-        K, B = context.get_discrete_state(self._wall).value().tolist()
+        (K,), (B,) = (xd.get_value(group).tolist() for group in self._wall)
         sums = context.get_discrete_state(self._sums).value().tolist()
         det = context.get_discrete_state(self._det).value().tolist()
         filt = context.get_discrete_state(self._filters).value().copy()
@@ -503,7 +501,7 @@ class TrocarObserver(LeafSystem):
         held = float(self._in["estimate_held"].Eval(context)[0])
         n = self._axis(context)
         finite = (n is not None and held == 0.0 and math.isfinite(eta) and case in (1.0, 2.0)
-                  and np.all(np.isfinite(f)) and np.all(np.isfinite(x_ee)))
+                  and np.isfinite(f).all() and np.isfinite(x_ee).all())
         status = [0.0] * len(OBSERVER_STATUS_NAMES)
         Q = self._Q
         if n is not None and self._Q1_axial_delta[0, 0] != 0.0:
@@ -587,16 +585,18 @@ class TrocarObserver(LeafSystem):
         var = float(np.max(np.diag(P)[:3]))
         if var > self._P_cap:  # bounded while holding
             P *= self._P_cap / var
-        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(P))):  # numeric trouble: keep the last
+        if not (np.isfinite(s).all() and np.isfinite(P).all()):  # numeric trouble: keep the last
             s, P, status[0] = s_old.copy(), P_old.copy(), 0.0
         if n is not None:
             E = lateral_basis(n, self._r_ref)
             status[2] = math.sqrt(max(float(np.trace(E.T @ P[:3, :3] @ E)) / 2, 0.0))
         else:
             status[2] = math.sqrt(max(float(np.trace(P[:3, :3])) / 3, 0.0))
-        discrete_state.set_value(self._trocar, s)
+        for i, group in enumerate(self._trocar):
+            discrete_state.set_value(group, s[3 * i:3 * i + 3])
         discrete_state.set_value(self._cov, P.ravel())
-        discrete_state.set_value(self._wall, np.array([K, B]))
+        discrete_state.get_mutable_value(self._wall[0])[0] = K
+        discrete_state.get_mutable_value(self._wall[1])[0] = B
         discrete_state.set_value(self._sums, np.array(sums))
         discrete_state.set_value(self._det, np.array(det))
         filt[:2 * nf] = z.ravel()
