@@ -15,6 +15,14 @@ def test_bench_quick_writes_json_and_markdown(tmp_path):
     k = r["control_chain_vs_diff_ik"]
     assert k["samples"] > 0 and k["chain_us_median"] > 0 and k["diff_ik_us_median"] > 0
     assert k["diff_ik_failures"] == 0
+    t = r["control_tick"]  # the controller's cost per tick, by law (issue 19)
+    assert [row["law"] for row in t["rows"]] == ["fixed_rcm", "adaptive", "hybrid", "oracle"]
+    for row in t["rows"]:
+        k = row["control_tick_us"]
+        assert k["count"] == round(t["duration_s"] / 1e-3)  # compare_sine: 1 ms control
+        assert 0 < k["p50"] <= k["p99"] <= k["max"] and 0.0 <= k["over_budget"] <= 1.0
+        assert abs(row["p99_over_diff_ik"] - k["p99"] / t["diff_ik_us_median"]) < 1e-9
+    assert t["diff_ik_failures"] == 0 and t["clock"]["ratio_timed_to_untimed"] > 0
     rows = r["accuracy"]["rows"]
     assert len(rows) == 6
     for row in rows:
@@ -30,4 +38,5 @@ def test_bench_quick_writes_json_and_markdown(tmp_path):
     assert abs(sw["speedup_2_over_1"] - sw["workers1_s"] / sw["workers2_s"]) < 1e-12
     md = (tmp_path / "bench.md").read_text()
     assert "closed loop / plant alone" in md and "Cost growth" in md
+    assert "cost per control tick" in md and "p99 / diff-IK" in md
     assert "speed-up 2 workers / 1" in md

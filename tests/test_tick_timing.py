@@ -68,15 +68,22 @@ class FakeNs:
 
 def _plant_block(fake, cost_ns):
     class Plant(LeafSystem):
-        """A plant-side block whose output costs ``cost_ns``."""
+        """A plant-side block whose output costs ``cost_ns`` and evaluates its
+        ``inner`` output (a plant callback nested in a plant callback), which costs
+        as much again."""
 
         def __init__(self):
             super().__init__()
+            self.inner = self.DeclareVectorOutputPort("inner", 1, plant_callback(self._calc_inner))
             self.DeclareVectorOutputPort("y", 1, plant_callback(self._calc))
+
+        def _calc_inner(self, context, output):
+            fake.now += cost_ns
+            output.SetAtIndex(0, context.get_time())
 
         def _calc(self, context, output):
             fake.now += cost_ns
-            output.SetAtIndex(0, context.get_time())
+            output.SetAtIndex(0, self.inner.Eval(context)[0])
 
     return Plant()
 
@@ -110,7 +117,7 @@ def _run(monkeypatch, plant_ns, update_ns=300_000, output_ns=200_000, period=0.0
     builder = DiagramBuilder()
     plant = builder.AddSystem(_plant_block(fake, plant_ns))
     controller = builder.AddSystem(_controller_block(fake, update_ns, output_ns, period))
-    builder.Connect(plant.get_output_port(), controller.u)
+    builder.Connect(plant.GetOutputPort("y"), controller.u)
     simulator = Simulator(builder.Build())
     clock = TickClock(period)
     with clock.running():

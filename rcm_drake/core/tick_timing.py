@@ -130,7 +130,7 @@ class TickClock:
         self.timer = TickTimer(period_s, capacity)
         self._tick_t = None  # context time of the open tick
         self._acc = 0  # ns of the open tick so far
-        self._depth = 0  # 1 inside a timed controller callback
+        self._depth = 0  # 1 inside a timed controller callback, 2 in a plant one nested in it
 
     def _close(self) -> None:
         if self._tick_t is not None:
@@ -195,12 +195,14 @@ def plant_callback(fn):
 
     def excluded(*args):
         clock = running.clock
-        if clock is None or not clock._depth:
-            return fn(*args)
+        if clock is None or clock._depth != 1:
+            return fn(*args)  # outside the controller's time, or nested in a plant callback
+        clock._depth = 2
         t0 = _perf_ns()
         try:
             return fn(*args)
         finally:
             clock._acc -= _perf_ns() - t0
+            clock._depth = 1
 
     return update_wrapper(excluded, fn)

@@ -27,11 +27,16 @@ from rcm_drake.plant import names
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 from rcm_drake.sim.closed_loop import build_closed_loop, build_plant_only
 from rcm_drake.sim.controller import RcmController
-from rcm_drake.studies.compare_laws import run_comparison
+from rcm_drake.studies.compare_laws import law_overrides, run_comparison
 from rcm_drake.studies.lcm_bench import lcm_bench
 from rcm_drake.studies.sweep_bench import bench_sweep, sweep_bench_lines
 
 MAIN = DIAGRAMS_DIR / "breathing_iiwa.yaml"
+#: The per-tick cost's scenario (issue 19's targets): 2 cm p-p at 0.25 Hz, 1 x ATI Gamma
+#: noise, 1 ms control, loggers on (as a direct run).
+TICK_SCENARIO = DIAGRAMS_DIR / "compare_sine.yaml"
+#: The laws whose per-tick cost the bench reports.
+TICK_LAWS = ("fixed_rcm", "adaptive", "hybrid", "oracle")
 
 
 def _timed_sim(loop):
@@ -131,12 +136,28 @@ def control_chain_vs_diff_ik(duration, repeats):
             chain.append(time.perf_counter() - t0)
             context.SetDiscreteState(update)
 
+    diff_ik, failures = diff_ik_times(loop, rec, s.control_period_s, repeats)
+    c = float(np.median(chain)) * 1e6
+    d = float(np.median(diff_ik)) * 1e6
+    return dict(samples=n, repeats=repeats, chain_us_median=c, diff_ik_us_median=d,
+                ratio_chain_to_diff_ik=c / d, chain_us_p90=float(np.percentile(chain, 90)) * 1e6,
+                diff_ik_us_p90=float(np.percentile(diff_ik, 90)) * 1e6,
+                diff_ik_failures=int(failures))
+
+
+def diff_ik_times(loop, rec, period, repeats):
+    """(seconds per call, failures) of Drake's DoDifferentialInverseKinematics on the
+    loop's control plant at each recorded configuration of ``rec`` (signals: q,
+    x_ins_desired_W, v_ins_desired_W, x_ins_W), asking for the tip's velocity (a
+    proportional correction of 20 1/s) with the robot at its velocity limits and the
+    trocar's joints held: the same job as the IK's, Drake's way."""
+    n = len(rec["t"])
     plant = loop.station.control_plant
     robot = loop.station.control_handles.robot
     pc = plant.CreateDefaultContext()
     params = DifferentialInverseKinematicsParameters(plant.num_positions(),
                                                     plant.num_velocities())
-    params.set_time_step(s.control_period_s)
+    params.set_time_step(period)
     # The robot at its published velocity limits; the trocar's joints held.
     lower = plant.GetVelocityLowerLimits().copy()
     upper = plant.GetVelocityUpperLimits().copy()
@@ -156,12 +177,95 @@ def control_chain_vs_diff_ik(duration, repeats):
             result = DoDifferentialInverseKinematics(plant, pc, V, frame, params)
             diff_ik.append(time.perf_counter() - t0)
             failures += result.status.name != "kSolutionFound"
-    c = float(np.median(chain)) * 1e6
-    d = float(np.median(diff_ik)) * 1e6
-    return dict(samples=n, repeats=repeats, chain_us_median=c, diff_ik_us_median=d,
-                ratio_chain_to_diff_ik=c / d, chain_us_p90=float(np.percentile(chain, 90)) * 1e6,
-                diff_ik_us_p90=float(np.percentile(diff_ik, 90)) * 1e6,
-                diff_ik_failures=int(failures))
+    return diff_ik, failures
+
+
+def control_tick_by_law(duration, repeats, laws=TICK_LAWS):
+    """The controller's per-tick cost per law on :data:`TICK_SCENARIO` (1 ms control,
+    the sensor model on, loggers on: a direct run): each law's closed loop and the
+    plant alone interleaved, their real-time factors and ratio (medians over
+    ``repeats``), the run's ``control_tick_us`` (each statistic's median over the
+    repetitions) and its p99 against Drake's DoDifferentialInverseKinematics per call
+    on the same machine (at the paper's law's recorded configurations). ``clock``:
+    what measuring costs, the paper's law with and without the clock, interleaved."""
+    def scenario(law):
+        return load_scenario(TICK_SCENARIO, [f"duration_s={duration}", "output.replay=false",
+                                             *law_overrides(law)])
+
+    def timed(loop, clock=True):
+        if not clock:
+            loop.tick_clock = None
+        _, wall = simulate(loop)
+        return duration / wall, loop.tick_clock.statistics() if clock else None
+
+    runs = {law: [] for law in laws}
+    plant, untimed, timed_adaptive = [], [], []
+    for _ in range(repeats):
+        for law in laws:
+            plant.append(timed(build_plant_only(scenario(law)), clock=False)[0])
+            runs[law].append(timed(build_closed_loop(scenario(law))))
+        timed_adaptive.append(timed(build_closed_loop(scenario("adaptive")))[0])
+        untimed.append(timed(build_closed_loop(scenario("adaptive")), clock=False)[0])
+    p_med = float(np.median(plant))
+    rec = run_scenario(load_scenario(TICK_SCENARIO, [f"duration_s={min(duration, 2.0)}",
+                                                     "output.replay=false", "controller=adaptive"]),
+                       figures=False, replay=False)
+    ik_times, failures = diff_ik_times(rec.loop, rec.signals, rec.scenario.control_period_s,
+                                       max(repeats, 2))
+    diff_ik_us = float(np.median(ik_times)) * 1e6
+    rows = []
+    for law, results in runs.items():
+        rtf = [r for r, _ in results]
+        tick = {key: float(np.median([t[key] for _, t in results]))
+                for key in ("count", "p50", "p99", "max", "mean", "period_us", "over_budget")}
+        rows.append(dict(law=law, closed_loop_rtf=rtf, closed_loop_rtf_median=float(np.median(rtf)),
+                         ratio_closed_to_plant=float(np.median(rtf)) / p_med, control_tick_us=tick,
+                         p99_over_diff_ik=tick["p99"] / diff_ik_us))
+    return dict(scenario=TICK_SCENARIO.stem, duration_s=duration, repeats=repeats,
+                plant_only_rtf=plant, plant_only_rtf_median=p_med, diff_ik_us_median=diff_ik_us,
+                diff_ik_failures=int(failures), rows=rows,
+                clock=dict(timed_rtf_median=float(np.median(timed_adaptive)),
+                           untimed_rtf_median=float(np.median(untimed)),
+                           ratio_timed_to_untimed=float(np.median(timed_adaptive) / np.median(untimed))))
+
+
+def tick_markdown(t: dict) -> list:
+    """bench.md's per-tick table (:func:`control_tick_by_law`)."""
+    lines = ["", f"## The controller's cost per control tick ({t['scenario']}, 1 x ATI Gamma noise, "
+             f"1 ms control, {t['duration_s']:g} s, median of {t['repeats']})", "",
+             "The wall time of the controller's own Python blocks per tick (metrics.json "
+             "`control_tick_us`: the estimator, selector, filter, law, supervisor and IK and the "
+             "Drake calls they make; not the plant), beside the closed loop's speed against the "
+             f"plant alone ({t['plant_only_rtf_median']:.2f}x real time here) and Drake's "
+             f"DoDifferentialInverseKinematics per call ({t['diff_ik_us_median']:.0f} us).", "",
+             "| law | closed loop (x real time) | closed loop / plant alone | tick p50 (us) "
+             "| tick p99 (us) | tick max (us) | over budget | p99 / diff-IK |",
+             "|---|---|---|---|---|---|---|---|"]
+    for row in t["rows"]:
+        k = row["control_tick_us"]
+        lines.append(f"| {row['law']} | {row['closed_loop_rtf_median']:.2f} | {row['ratio_closed_to_plant']:.3f} "
+                     f"| {k['p50']:.0f} | {k['p99']:.0f} | {k['max']:.0f} | {k['over_budget']:.1%} "
+                     f"| {row['p99_over_diff_ik']:.2f} |")
+    c = t["clock"]
+    lines += ["", f"Measuring costs: the paper's law runs at {c['timed_rtf_median']:.2f}x real time with "
+              f"the clock and {c['untimed_rtf_median']:.2f}x without (ratio "
+              f"{c['ratio_timed_to_untimed']:.3f}). On a shared machine the max (and a p99 near it) "
+              "includes the process being descheduled."]
+    return lines
+
+
+def run_tick_bench(out_dir: Path, quick: bool = False) -> dict:
+    """Only the per-tick cost (``rcm-drake bench --control-tick``): control_tick.json
+    and control_tick.md."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t = control_tick_by_law(*((1.0, 1) if quick else (16.0, 1)))
+    (out_dir / "control_tick.json").write_text(json.dumps(t, indent=1, default=float))
+    md = "\n".join(["# rcm-drake: the controller's cost per tick" + (" (quick)" if quick else "")]
+                   + tick_markdown(t)) + "\n"
+    (out_dir / "control_tick.md").write_text(md)
+    print(md)
+    return t
 
 
 def accuracy_sweep(duration, frequencies=(0.17, 0.25, 0.33), stiffnesses=(250.0, 1000.0)):
@@ -264,10 +368,10 @@ def run_bench(out_dir: Path, quick: bool = False) -> dict:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if quick:
-        cfg = dict(loop=(1.0, 1), counts=0.5, chain=(0.5, 1), sweep=2.0, noise=2.0, growth=(0.5, 1.0),
-                   prof=0.5)
+        cfg = dict(loop=(1.0, 1), counts=0.5, chain=(0.5, 1), tick=(1.0, 1), sweep=2.0, noise=2.0,
+                   growth=(0.5, 1.0), prof=0.5)
     else:
-        cfg = dict(loop=(5.0, 5), counts=2.0, chain=(4.0, 3), sweep=12.0, noise=12.0,
+        cfg = dict(loop=(5.0, 5), counts=2.0, chain=(4.0, 3), tick=(16.0, 1), sweep=12.0, noise=12.0,
                    growth=(10.0, 20.0, 40.0), prof=5.0)
     results = dict(quick=quick, machine=dict(python=platform.python_version(),
                                              processor=platform.processor() or platform.machine()))
@@ -277,6 +381,8 @@ def run_bench(out_dir: Path, quick: bool = False) -> dict:
     results["per_step"] = per_step_counts(cfg["counts"])
     print("control chain against Drake's differential IK ...", flush=True)
     results["control_chain_vs_diff_ik"] = control_chain_vs_diff_ik(*cfg["chain"])
+    print("the controller's cost per tick, by law ...", flush=True)
+    results["control_tick"] = control_tick_by_law(*cfg["tick"])
     print("accuracy against the fixed-RCM baseline ...", flush=True)
     results["accuracy"] = accuracy_sweep(cfg["sweep"])
     print("noise ...", flush=True)
@@ -326,6 +432,8 @@ def bench_markdown(r: dict) -> str:
             "| callback | per step |", "|---|---|",
             *[f"| `{name}` | {count:.2f} |" for name, count in n["callbacks"].items()],
         ]
+    if "control_tick" in r:
+        lines += tick_markdown(r["control_tick"])
     lines += [
         "", "## Accuracy against the fixed-RCM baseline (breathing, 2 cm p-p)", "",
         "| f (Hz) | K_env (N/m) | adaptive RCM error amp. (mm) | first-order (mm) "
