@@ -92,6 +92,8 @@ def test_cli_run_via_lcm_and_from_log_reproduce_the_run(tmp_path):
         assert (out / name).is_file(), name
     run_metrics = json.loads((out / "metrics.json").read_text())
     assert run_metrics["lcm"]["log_messages"] > 0
+    tick = run_metrics["control_tick_us"]  # the controller's per-tick cost over LCM too
+    assert tick["count"] >= 1.5e6 / tick["period_us"] and 0 < tick["p50"] <= tick["p99"] <= tick["max"]
     channels = {e.channel for e in read_log(out / "session.lcmlog")}
     assert channels == {"IIWA_STATUS", "IIWA_COMMAND", "FT_SENSOR", "RCM_SIM_TRUTH", "RCM_CONTROL"}
     assert main(["from-log", str(out / "session.lcmlog"), "--out", str(tmp_path / "log")]) == 0

@@ -48,6 +48,7 @@ from pydrake.systems.primitives import Demultiplexer, LogVectorOutput, Multiplex
 
 from rcm_drake.control.inputs import connect_derived_acceleration
 from rcm_drake.control.laws import REGISTRY
+from rcm_drake.core.tick_timing import TickClock
 from rcm_drake.lcm.alignment import CommandInForce, SampleAlignment, SampleHold
 from rcm_drake.lcm.links import faulty_publisher
 from rcm_drake.lcm.messages import FtReceiver, SignalReceiver, SignalSender, status_problem
@@ -103,6 +104,7 @@ class LcmController:
         cfg = self.config = scenario.lcm
         ch = cfg.channels
         self.period = T = s.control_period_s
+        self.tick_clock = TickClock(T)  # the controller's per-tick cost (control_tick_us)
         if abs(T - cfg.driver.status_period_s) > 1e-12:
             raise ValueError(f"control_period_s ({T}) must equal lcm.driver.status_period_s "
                              f"({cfg.driver.status_period_s}): the controller steps on each status")
@@ -396,6 +398,10 @@ class LcmController:
         self.started = True
 
     def _advance(self, k: int):
+        with self.tick_clock.running():  # one tick: its outputs and updates at t
+            self._advance_untimed(k)
+
+    def _advance_untimed(self, k: int):
         t = k * self.period
         if k > 0:
             self.simulator.AdvanceTo(t)

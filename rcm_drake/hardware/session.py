@@ -134,6 +134,7 @@ def run_via_lcm(scenario, out_dir=None, progress: bool = False, figures: bool = 
     metrics["events"] = sorted(events(s, signals) + session.driver.events + session.controller.events,
                                key=lambda e: e["t"])
     metrics["lcm"] = session.lcm_report()
+    metrics["control_tick_us"] = session.controller.tick_clock.statistics()
     metrics["inputs"] = controller_inputs_record(
         s, session.controller.controller.blocks.get("rcm_law"),
         truth_channel=session.controller.truth_channel)
