@@ -186,8 +186,10 @@ def control_tick_by_law(duration, repeats, laws=TICK_LAWS):
     plant alone interleaved, their real-time factors and ratio (medians over
     ``repeats``), the run's ``control_tick_us`` (each statistic's median over the
     repetitions) and its p99 against Drake's DoDifferentialInverseKinematics per call
-    on the same machine (at the paper's law's recorded configurations). ``clock``:
-    what measuring costs, the paper's law with and without the clock, interleaved."""
+    on the same machine (at the paper's law's recorded configurations). The ratios
+    also in process CPU time (``*_cpu``), which a shared machine's other jobs disturb
+    less than wall time. ``clock``: what measuring costs, the paper's law with and
+    without the clock, interleaved."""
     def scenario(law):
         return load_scenario(TICK_SCENARIO, [f"duration_s={duration}", "output.replay=false",
                                              *law_overrides(law)])
@@ -195,8 +197,10 @@ def control_tick_by_law(duration, repeats, laws=TICK_LAWS):
     def timed(loop, clock=True):
         if not clock:
             loop.tick_clock = None
+        cpu0 = time.process_time()
         _, wall = simulate(loop)
-        return duration / wall, loop.tick_clock.statistics() if clock else None
+        cpu = time.process_time() - cpu0
+        return (duration / wall, duration / cpu), loop.tick_clock.statistics() if clock else None
 
     runs = {law: [] for law in laws}
     plant, untimed, timed_adaptive = [], [], []
@@ -206,7 +210,8 @@ def control_tick_by_law(duration, repeats, laws=TICK_LAWS):
             runs[law].append(timed(build_closed_loop(scenario(law))))
         timed_adaptive.append(timed(build_closed_loop(scenario("adaptive")))[0])
         untimed.append(timed(build_closed_loop(scenario("adaptive")), clock=False)[0])
-    p_med = float(np.median(plant))
+    p_med = float(np.median([w for w, _ in plant]))
+    p_cpu = float(np.median([c for _, c in plant]))
     rec = run_scenario(load_scenario(TICK_SCENARIO, [f"duration_s={min(duration, 2.0)}",
                                                      "output.replay=false", "controller=adaptive"]),
                        figures=False, replay=False)
@@ -215,18 +220,23 @@ def control_tick_by_law(duration, repeats, laws=TICK_LAWS):
     diff_ik_us = float(np.median(ik_times)) * 1e6
     rows = []
     for law, results in runs.items():
-        rtf = [r for r, _ in results]
+        rtf = [w for (w, _), _ in results]
+        cpu = float(np.median([c for (_, c), _ in results]))
         tick = {key: float(np.median([t[key] for _, t in results]))
                 for key in ("count", "p50", "p99", "max", "mean", "period_us", "over_budget")}
         rows.append(dict(law=law, closed_loop_rtf=rtf, closed_loop_rtf_median=float(np.median(rtf)),
-                         ratio_closed_to_plant=float(np.median(rtf)) / p_med, control_tick_us=tick,
+                         ratio_closed_to_plant=float(np.median(rtf)) / p_med,
+                         ratio_closed_to_plant_cpu=cpu / p_cpu, control_tick_us=tick,
                          p99_over_diff_ik=tick["p99"] / diff_ik_us))
     return dict(scenario=TICK_SCENARIO.stem, duration_s=duration, repeats=repeats,
-                plant_only_rtf=plant, plant_only_rtf_median=p_med, diff_ik_us_median=diff_ik_us,
+                plant_only_rtf=[w for w, _ in plant], plant_only_rtf_median=p_med, diff_ik_us_median=diff_ik_us,
                 diff_ik_failures=int(failures), rows=rows,
-                clock=dict(timed_rtf_median=float(np.median(timed_adaptive)),
-                           untimed_rtf_median=float(np.median(untimed)),
-                           ratio_timed_to_untimed=float(np.median(timed_adaptive) / np.median(untimed))))
+                clock=dict(timed_rtf_median=float(np.median([w for w, _ in timed_adaptive])),
+                           untimed_rtf_median=float(np.median([w for w, _ in untimed])),
+                           ratio_timed_to_untimed=float(np.median([w for w, _ in timed_adaptive])
+                                                        / np.median([w for w, _ in untimed])),
+                           ratio_timed_to_untimed_cpu=float(np.median([c for _, c in timed_adaptive])
+                                                            / np.median([c for _, c in untimed]))))
 
 
 def tick_markdown(t: dict) -> list:
@@ -238,18 +248,19 @@ def tick_markdown(t: dict) -> list:
              "Drake calls they make; not the plant), beside the closed loop's speed against the "
              f"plant alone ({t['plant_only_rtf_median']:.2f}x real time here) and Drake's "
              f"DoDifferentialInverseKinematics per call ({t['diff_ik_us_median']:.0f} us).", "",
-             "| law | closed loop (x real time) | closed loop / plant alone | tick p50 (us) "
+             "| law | closed loop (x real time) | closed loop / plant alone (wall; CPU) | tick p50 (us) "
              "| tick p99 (us) | tick max (us) | over budget | p99 / diff-IK |",
              "|---|---|---|---|---|---|---|---|"]
     for row in t["rows"]:
         k = row["control_tick_us"]
-        lines.append(f"| {row['law']} | {row['closed_loop_rtf_median']:.2f} | {row['ratio_closed_to_plant']:.3f} "
+        lines.append(f"| {row['law']} | {row['closed_loop_rtf_median']:.2f} | {row['ratio_closed_to_plant']:.3f}; "
+                     f"{row['ratio_closed_to_plant_cpu']:.3f} "
                      f"| {k['p50']:.0f} | {k['p99']:.0f} | {k['max']:.0f} | {k['over_budget']:.1%} "
                      f"| {row['p99_over_diff_ik']:.2f} |")
     c = t["clock"]
     lines += ["", f"Measuring costs: the paper's law runs at {c['timed_rtf_median']:.2f}x real time with "
               f"the clock and {c['untimed_rtf_median']:.2f}x without (ratio "
-              f"{c['ratio_timed_to_untimed']:.3f}). On a shared machine the max (and a p99 near it) "
+              f"{c['ratio_timed_to_untimed']:.3f}; in CPU time {c['ratio_timed_to_untimed_cpu']:.3f}). On a shared machine the max (and a p99 near it) "
               "includes the process being descheduled."]
     return lines
 
