@@ -20,9 +20,9 @@ callback of the next tick (a new context time) starts or when the clock stops.
 Counted: the controller's Python and the Drake calls it makes (kinematics, port
 evaluations, C++ blocks it pulls such as the force low-pass and Demultiplexers).
 Not counted: Drake's event dispatch between the callbacks, the plant step, the
-loggers' own C++ work. Without a running clock a wrapped callback costs one
-attribute read more. One clock runs at a time (per process, single-threaded, as a
-Simulator is).
+loggers' own C++ work. A timed callback costs about 1 us more (two clock reads and
+the context's time), a nested or untimed one a Python call more. One clock runs at a
+time (per process, single-threaded, as a Simulator is).
 """
 import time
 from contextlib import contextmanager
