@@ -11,11 +11,11 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     Demultiplexer,
-    LogVectorOutput,
     TrajectorySource,
 )
 
 from rcm_drake.control.inputs import wire_controller_inputs
+from rcm_drake.core.tick_timing import TickClock
 from rcm_drake.plant.robots import robot_label
 from rcm_drake.plant.station import RcmStation, port_geometry
 from rcm_drake.scenario import Scenario, station_config
@@ -25,6 +25,7 @@ from rcm_drake.sensing.trocar_tracker import TrocarTracker
 from rcm_drake.sim.controller import RcmController
 from rcm_drake.sim.identification import servo_model_for
 from rcm_drake.sim.live_view import add_live_view
+from rcm_drake.sim.signals import SignalLogger
 
 
 @dataclass
@@ -34,7 +35,7 @@ class ClosedLoop:
     diagram: Diagram
     station: RcmStation
     blocks: dict  # name -> LeafSystem (inside the controller)
-    loggers: dict  # signal name -> VectorLogSink
+    loggers: dict  # signal name -> its log (sim.signals.LoggedSignal: FindLog(root context))
     scenario: Scenario
     #: Called with the root context before the simulation starts: each draws the
     #: random state of one random system (the sensor model's noise, a tracker's)
@@ -43,6 +44,9 @@ class ClosedLoop:
     #: The servo model of the controller's derived accelerations (a ServoModel: the
     #: start-up identification's, the nominal one or the file's); None without one.
     servo_model: object = None
+    #: The controller's per-tick cost (rcm_drake.core.tick_timing.TickClock): a run
+    #: simulates inside ``tick_clock.running()``; None without a controller.
+    tick_clock: TickClock | None = None
 
 
 def seed_context(system, root_context: Context, seed: int) -> None:
@@ -173,20 +177,31 @@ def build_closed_loop(scenario: Scenario, log: bool = True, meshcat=None) -> Clo
     loggers = {}
     if log:
         logged = dict(LOGGED, **{name: ("controller", name) for name in controller.law_outputs})
+        outputs = {}
         for name, (key, port) in logged.items():
             system = systems.get(key)
             if system is None or (port and not system.HasOutputPort(port)):
                 continue  # an optional block this scenario does not use
-            out = system.GetOutputPort(port) if port else system.get_output_port()
-            sink = LogVectorOutput(out, builder, s.output.log_period_s)
-            sink.set_name(f"log_{name}")
-            loggers[name] = sink
+            outputs[name] = system.GetOutputPort(port) if port else system.get_output_port()
+        # One log for every signal (sim.signals.SignalLogger), read by name.
+        logger = builder.AddSystem(SignalLogger({name: out.size() for name, out in outputs.items()},
+                                                s.output.log_period_s))
+        for name, out in outputs.items():
+            builder.Connect(out, logger.GetInputPort(name))
+        loggers = logger.signals
     if meshcat is not None:
         add_live_view(builder, systems, meshcat, s.trocar_motion)
     diagram = builder.Build()
     diagram.set_name(f"rcm_closed_loop_{robot_label(s.robot)}_{s.controller}")
     return ClosedLoop(diagram=diagram, station=station, blocks=blocks,
-                      loggers=loggers, scenario=s, initializers=initializers, servo_model=servo_model)
+                      loggers=loggers, scenario=s, initializers=initializers, servo_model=servo_model,
+                      tick_clock=tick_clock_for(s))
+
+
+def tick_clock_for(scenario: Scenario) -> TickClock:
+    """A TickClock at the scenario's control period, sized for its ticks."""
+    ticks = int(round(scenario.duration_s / scenario.control_period_s)) + 2
+    return TickClock(scenario.control_period_s, capacity=min(ticks, 1 << 22))
 
 
 def build_plant_only(scenario: Scenario) -> ClosedLoop:

@@ -55,6 +55,7 @@ from rcm_drake.control.laws.interface import (
     load_law_settings,
 )
 from rcm_drake.core.checks import ScenarioError, bad, nonneg, positive
+from rcm_drake.core.tick_timing import controller_callback
 from rcm_drake.plant.station import port_geometry
 from rcm_drake.sensing.trocar_tracker import TrackerConfig, validate_tracker_config
 
@@ -104,7 +105,7 @@ def hybrid_velocity(f, d, x_rcm, x_hat, v_hat, x_exc, v_exc, var_lat, var_ax, K_
     ``rejected``: the observer rejected the force as an outlier, the admittance term
     is left out. Zero when the result would be non-finite or d is zero."""
     d = np.asarray(d, float)
-    norm = np.linalg.norm(d)
+    norm = math.sqrt(d.dot(d))  # np.linalg.norm's own sum, without its checks
     if not (math.isfinite(norm) and norm > 0):
         return np.zeros(3)
     n = d / norm
@@ -118,7 +119,7 @@ def hybrid_velocity(f, d, x_rcm, x_hat, v_hat, x_exc, v_exc, var_lat, var_ax, K_
     v_lat = u - (u @ n) * n
     v_ax = w_ax * ((v_hat @ n) + config.K_axial * (e @ n)) * n
     v = v_lat + v_ax
-    return v if np.all(np.isfinite(v)) else np.zeros(3)
+    return v if np.isfinite(v).all() else np.zeros(3)
 
 
 #: The observer's outputs the closed loop logs.
@@ -153,14 +154,14 @@ class HybridLaw(LeafSystem):
         self._obs = {name: self.DeclareVectorInputPort(name, size) for name, size in sizes.items()}
         self._rejected = OBSERVER_STATUS_NAMES.index("rejected")
         self.v_rcm_cmd_output = self.DeclareVectorOutputPort(
-            LAW_OUTPUT, 3, self._calc, prerequisites_of_calc={self.all_input_ports_ticket()})
+            LAW_OUTPUT, 3, controller_callback(self._calc), prerequisites_of_calc={self.all_input_ports_ticket()})
 
     def _calc(self, context, output):
         ev = {name: port.Eval(context) for name, port in self._obs.items()}
         f = self._law["f_rcm_hat_W"].Eval(context)
         d = self._law["d_ins_W"].Eval(context)
         x_rcm = self._law["x_rcm_W"].Eval(context)
-        if not np.all(np.isfinite(np.concatenate([f, d, x_rcm] + list(ev.values())))):
+        if not np.isfinite(np.concatenate([f, d, x_rcm] + list(ev.values()))).all():
             output.SetFromVector(np.zeros(3))
             return
         var = ev["trocar_position_variance"]
