@@ -1,6 +1,7 @@
 """The simulated iiwa driver behind Drake's messages (utime -1 start-up, the
 command guard, clamping, holding the last command, refusing bad commands) and
 the two-process loops, on an in-process memq:// bus only."""
+import itertools
 import math
 
 import numpy as np
@@ -20,7 +21,12 @@ def _scenario(*extra):
                                                  *extra]))
 
 
-def _command(q, utime=1):
+_UTIMES = itertools.count(1000, 5000)
+
+
+def _command(q, utime=None):
+    """A command of one controller's stream (utime advancing by one period per call)."""
+    utime = next(_UTIMES) if utime is None else utime
     c = lcmt_iiwa_command()
     c.utime, c.num_joints, c.joint_position = utime, len(q), [float(x) for x in q]
     c.num_torques, c.joint_torque = 0, []

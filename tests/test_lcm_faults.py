@@ -18,7 +18,7 @@ def _run(*overrides, duration=0.8, inputs="ideal", injected_commands=False):
         *overrides]))
     session = LcmSession(s)
     commands = []  # (driver time, command) as delivered on the bus
-    session.bus.Subscribe(s.lcm.channels.command, lambda data: commands.append(
+    session.bus.subscribe(s.lcm.channels.command, lambda ch, data, *_: commands.append(
         (session.driver.t, lcmt_iiwa_command.decode(bytes(data)))))
     session.run()
     signals = session.signals()
@@ -43,7 +43,9 @@ def test_status_latency_steps_late_without_events():
     assert not [e for e in events if e.startswith("lcm_hold")]
     c = session.controller.counts
     assert c["steps"] == len(sig["t"]) and c["free_runs"] == 0
-    assert session.driver.link.stats["IIWA_STATUS"]["delivered"] == session.driver.counts["statuses"] - 2
+    # the last two were in flight at the end: the session's flush delivers them, nothing is lost
+    assert session.driver.link.stats["IIWA_STATUS"]["delivered"] == session.driver.counts["statuses"]
+    assert c["status_received"] == session.driver.counts["statuses"]
 
 
 def test_lost_statuses_free_run_then_hold_with_an_event():

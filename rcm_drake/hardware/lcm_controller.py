@@ -43,12 +43,14 @@ from drake import lcmt_drake_signal, lcmt_force_torque, lcmt_iiwa_command, lcmt_
 from pydrake.manipulation import IiwaCommandSender, IiwaControlMode, IiwaStatusReceiver
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, TriggerType
-from pydrake.systems.lcm import LcmPublisherSystem, LcmSubscriberSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.lcm import LcmPublisherSystem, _Serializer_
 from pydrake.systems.primitives import Demultiplexer, LogVectorOutput, Multiplexer, TrajectorySource
 
 from rcm_drake.control.inputs import connect_derived_acceleration
 from rcm_drake.control.laws import REGISTRY
 from rcm_drake.lcm.alignment import CommandInForce, SampleAlignment, SampleHold
+from rcm_drake.lcm.bus import StreamGuard, as_bus
 from rcm_drake.lcm.links import faulty_publisher
 from rcm_drake.lcm.messages import FtReceiver, SignalReceiver, SignalSender, status_problem
 from rcm_drake.plant.station import RcmStation, port_geometry
@@ -106,9 +108,9 @@ class LcmController:
         if abs(T - cfg.driver.status_period_s) > 1e-12:
             raise ValueError(f"control_period_s ({T}) must equal lcm.driver.status_period_s "
                              f"({cfg.driver.status_period_s}): the controller steps on each status")
-        self.bus = bus
+        self.bus = bus = as_bus(bus)
         faults = {ch.command: (cfg.faults.command, lcmt_iiwa_command)}
-        pub_lcm, self.link = faulty_publisher(bus, faults)
+        pub_lcm, self.link = faulty_publisher(bus.lcm, faults)
         self.outbox = pub_lcm if self.link is not None else None
         # The controller's model of the set-up (control plant, start pose); not simulated here.
         self.station = station = station or RcmStation(station_config(s))
@@ -131,18 +133,18 @@ class LcmController:
                 f"{where} = {value!r} reads a trocar tracker, which has no LCM channel; "
                 f"allowed over LCM: {allowed}")
         systems = {"controller": controller}
-        status_sub = builder.AddNamedSystem("status_subscriber", LcmSubscriberSystem.Make(
-            ch.status, lcmt_iiwa_status, bus, use_cpp_serializer=True))
+        # The messages come in through the diagram's inputs, set from the Bus's queue
+        # (every message kept, see rcm_drake.lcm.bus): the status a step uses, the
+        # latest F/T and truth messages.
         status_rx = builder.AddNamedSystem("iiwa_status_receiver", IiwaStatusReceiver(n))
-        builder.Connect(status_sub.get_output_port(), status_rx.get_input_port())
+        builder.ExportInput(status_rx.get_input_port(), "lcmt_iiwa_status")
         systems["status_utime"] = status_rx
         state = systems["state_mux"] = builder.AddNamedSystem("robot_state_mux", Multiplexer([n, n]))
         builder.Connect(status_rx.get_position_measured_output_port(), state.get_input_port(0))
         builder.Connect(status_rx.get_velocity_estimated_output_port(), state.get_input_port(1))
-        ft_sub = builder.AddNamedSystem("ft_subscriber", LcmSubscriberSystem.Make(ch.ft, lcmt_force_torque, bus))
         ft_range = s.sensor.range if s.sensor.enabled else [math.inf] * 6
         ft_rx = systems["ft_receiver"] = builder.AddNamedSystem("ft_receiver", FtReceiver(T, ft_range))
-        builder.Connect(ft_sub.get_output_port(), ft_rx.message_input)
+        builder.ExportInput(ft_rx.message_input, "lcmt_force_torque")
         if controller.HasInputPort("sensor_status"):
             builder.Connect(ft_rx.status_output, controller.GetInputPort("sensor_status"))
         # The estimator's reading, joint state and accelerations stay with the sample they belong to.
@@ -174,11 +176,9 @@ class LcmController:
                  f"simulated driver's ground truth on {ch.truth} (the plant's true accelerations) "
                  "and the exact joint state in its status; a real driver sends neither (on a robot: "
                  "controller_inputs.mode = measured)")
-            truth_sub = builder.AddNamedSystem("truth_subscriber", LcmSubscriberSystem.Make(
-                ch.truth, lcmt_drake_signal, bus))
             truth = builder.AddNamedSystem(
                 "truth_receiver", SignalReceiver({"vdot": n, "utime": 1}))
-            builder.Connect(truth_sub.get_output_port(), truth.message_input)
+            builder.ExportInput(truth.message_input, "lcmt_drake_signal")
             accel_out = truth.GetOutputPort("vdot")
             builder.Connect(truth.GetOutputPort("utime"), align.reference_input)
         hold = systems["acceleration"] = builder.AddNamedSystem("robot_acceleration_sample_hold",
@@ -235,6 +235,14 @@ class LcmController:
         self.simulator = Simulator(self.diagram)
         self.simulator.set_target_realtime_rate(0.0)
         self.context = self.simulator.get_mutable_context()
+        ctx = self.context
+        self._status_serializer = _Serializer_[lcmt_iiwa_status]()
+        self._status_value = self.diagram.GetInputPort("lcmt_iiwa_status").FixValue(
+            ctx, self._status_serializer.CreateDefaultValue())
+        self._ft_value = self.diagram.GetInputPort("lcmt_force_torque").FixValue(
+            ctx, AbstractValue.Make(lcmt_force_torque()))
+        self._truth_value = (self.diagram.GetInputPort("lcmt_drake_signal").FixValue(
+            ctx, AbstractValue.Make(lcmt_drake_signal())) if not measured else None)
         self._cmd_ctx = self.command_publisher.GetMyContextFromRoot(self.context)
         self._tel_ctx = self.telemetry_publisher.GetMyContextFromRoot(self.context)
         self.started = False
@@ -245,18 +253,39 @@ class LcmController:
         self.events = []
         self.counts = dict(statuses=0, steps=0, ticks_advanced=0, waiting_no_utime=0, num_joints=0,
                            nonfinite=0, stale=0, out_of_order=0, undecodable=0, late=0, free_runs=0, gaps=0,
-                           commands=0)
+                           commands=0, status_received=0, superseded=0, foreign=0, ft_received=0, ft_undecodable=0,
+                           truth_received=0)
         self._pending = []
         self._holding = None
-        self._subscription = bus.Subscribe(ch.status, self._on_status)
+        # Statuses from one driver only (another source or stream is ignored, counted).
+        self.status_guard = StreamGuard(max_jump_us=round(cfg.stream.max_jump_s * 1e6),
+                                        relock_after=2 ** 62)
+        self._foreign_reported = False
+        bus.subscribe(ch.status, self._on_status)
+        bus.subscribe(ch.ft, self._on_ft)
         self._free_runs = 0
         #: the ground-truth channel read (ideal), and whether a message came on it
         self.truth_channel = None if measured else ch.truth
         self._truth_seen, self._truth_waits = False, 0
         if self.truth_channel is not None:
-            self._truth_subscription = bus.Subscribe(ch.truth, self._on_truth)
+            bus.subscribe(ch.truth, self._on_truth)
 
-    def _on_truth(self, data):
+    def _on_ft(self, channel, data, source, seqno):
+        self.counts["ft_received"] += 1
+        try:
+            msg = lcmt_force_torque.decode(data)
+        except ValueError:
+            self.counts["ft_undecodable"] += 1
+            return
+        self._ft_value.GetMutableData().set_value(msg)
+
+    def _on_truth(self, channel, data, source, seqno):
+        self.counts["truth_received"] += 1
+        try:
+            msg = lcmt_drake_signal.decode(data)
+        except ValueError:
+            return
+        self._truth_value.GetMutableData().set_value(msg)
         self._truth_seen = True
 
     def _check_truth(self) -> bool:
@@ -274,24 +303,28 @@ class LcmController:
             "measured")
 
     # -- status handling -------------------------------------------------------
-    def _on_status(self, data):
+    def _on_status(self, channel, data, source, seqno):
+        self.counts["status_received"] += 1
         try:
-            self._pending.append(lcmt_iiwa_status.decode(bytes(data)))
+            msg = lcmt_iiwa_status.decode(data)
         except ValueError:
-            self._pending.append(None)
+            msg = None
+        self._pending.append((msg, data, source))
 
-    def _classify(self, msg):
+    #: StreamGuard's reasons -> the controller's problem names
+    _STREAM = {"repeat": "stale", "older": "out_of_order", "foreign": "foreign"}
+
+    def _classify(self, msg, data, source):
         """None (usable and newer) or the problem's name."""
         if msg is None:
             return "undecodable"
         problem = status_problem(msg, self.n)
         if problem:
             return problem
+        reason = self.status_guard.check(msg.utime, data, source)
+        if reason is not None:
+            return self._STREAM[reason]
         if self.last_utime is not None:
-            if msg.utime == self.last_utime:
-                return "stale"
-            if msg.utime < self.last_utime:
-                return "out_of_order"
             k = self._tick_of(msg.utime)
             if k <= self.k:
                 return "late"  # newer than the last status used, but the controller free-ran past it
@@ -324,23 +357,36 @@ class LcmController:
             self.counts["commands"] += 1
 
     def poll(self) -> bool:
-        """Handle the statuses received since the last call; returns True if the
-        controller stepped (and published a command)."""
+        """Pump the bus, then handle every status received since the last call
+        (each counted and checked; the controller steps on the latest if it is
+        usable: the others are ``superseded``); returns True if the controller
+        stepped (and published a command). Statuses of another source or stream
+        (``foreign``) are ignored: they neither step nor hold the controller."""
+        self.bus.pump()
         self.received_this_poll = False
         if not self._pending:
             return False
         pending, self._pending = self._pending, []
-        problems = []
-        for msg in pending:
+        kept = []
+        for msg, data, source in pending:
             self.counts["statuses"] += 1
-            problem = self._classify(msg)
+            problem = self._classify(msg, data, source)
             if problem == "no_utime":
                 self.counts["waiting_no_utime"] += 1
             elif problem:
                 self.counts[problem] += 1
-            problems.append(problem)
+            if problem == "foreign":
+                if not self._foreign_reported:
+                    self._foreign_reported = True
+                    self._event("lcm_foreign_status", "a status from another publisher (another source, or a "
+                                "utime off the driver's stream) was ignored; counted in foreign")
+                continue
+            kept.append((msg, data, problem))
+        if not kept:
+            return False
+        self.counts["superseded"] += sum(1 for _, _, p in kept[:-1] if p is None)
         self.received_this_poll = True
-        latest, problem = pending[-1], problems[-1]
+        latest, data, problem = kept[-1]
         if problem == "no_utime":
             return False
         if problem == "late":
@@ -354,12 +400,14 @@ class LcmController:
         if not self.started:
             if not self._check_truth():
                 return False
+            self._status_serializer.Deserialize(data, self._status_value.GetMutableData())
             self._start(latest)
             k = 0
         else:
             k = self._tick_of(latest.utime)
             if k > self.k + 1:
                 self.counts["gaps"] += 1
+            self._status_serializer.Deserialize(data, self._status_value.GetMutableData())
         self.last_utime = latest.utime
         self._free_runs = 0
         self._advance(k)

@@ -16,11 +16,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from pydrake.lcm import DrakeLcm
-
 from rcm_drake.analysis.metrics import compute_metrics, write_metrics
 from rcm_drake.hardware.lcm_controller import LcmController
 from rcm_drake.hardware.sim_driver import DriverAborted, SimDriver
+from rcm_drake.lcm.bus import Bus, as_bus
 from rcm_drake.lcm.log import LcmLogWriter
 from rcm_drake.outputs.diagram_picture import write_diagram_svg
 from rcm_drake.outputs.figures import write_figures
@@ -52,7 +51,7 @@ class LcmSession:
 
     def __init__(self, scenario, log_path=None, log_signals: bool = True):
         self.scenario = s = scenario
-        self.bus = DrakeLcm("memq://")
+        self.bus = Bus("memq://")
         self.writer = LcmLogWriter(self.bus, log_path) if log_path else None
         self.driver = SimDriver(s, self.bus, log=log_signals)
         # The controller's model of the set-up is the same station description
@@ -61,8 +60,7 @@ class LcmSession:
         self.ticks = self.driver.n_invalid + int(round(s.duration_s / s.control_period_s)) + 1
 
     def pump(self):
-        while self.bus.HandleSubscriptions(0) > 0:
-            pass
+        self.bus.pump()
 
     def tick(self):
         t = self.driver.step()
@@ -88,9 +86,23 @@ class LcmSession:
                     last = pct // 25
                     print(f"  {pct:3d}%  t = {t:.2f} / {self.scenario.duration_s:g} s (via LCM)", file=sys.stderr)
         wall = time.perf_counter() - wall0
+        self.flush()
         if self.writer is not None:
             self.writer.close()
         return wall
+
+    def flush(self):
+        """Deliver the messages still in the fault links (latency) without stepping
+        either side, so that every message sent and not dropped is received."""
+        links = [link for link in (self.driver.link, self.controller.link) if link is not None]
+        t = self.driver.t
+        for _ in range(256):
+            if not any(link.pending() for link in links):
+                break
+            for link in links:
+                link.tick(t)
+            self.pump()
+        self.pump()
 
     def signals(self) -> dict:
         d = self.driver.signals()
@@ -106,8 +118,33 @@ class LcmSession:
             pass
         return assemble_signals(self.driver.station, t[:n], plant, control)
 
+    def messages(self) -> dict:
+        """Per channel: ``sent`` (by its publisher), ``dropped`` (by the fault model),
+        ``received`` (by its subscriber: the controller or the driver) and
+        ``logged`` (by the session log): with every message kept, received ==
+        sent - dropped (+ the fault model's injected extras) after :meth:`flush`."""
+        ch = self.scenario.lcm.channels
+        d, c = self.driver.counts, self.controller.counts
+        rows = {ch.status: (d["statuses"], c["status_received"]), ch.ft: (d["statuses"], c["ft_received"]),
+                ch.truth: (d["statuses"], c["truth_received"] if self.controller.truth_channel else None),
+                ch.command: (c["commands"], d["commands_received"]), ch.telemetry: (c["steps"], None)}
+        out = {}
+        for channel, (sent, received) in rows.items():
+            stats = {}
+            for link in (self.driver.link, self.controller.link):
+                if link is not None and channel in link.stats:
+                    stats = link.stats[channel]
+            row = dict(sent=sent, dropped=stats.get("dropped", 0),
+                       injected=stats.get("delivered", sent - stats.get("dropped", 0)) - sent + stats.get("dropped", 0))
+            if received is not None:
+                row["received"] = received
+            if self.writer is not None:
+                row["logged"] = self.writer.per_channel.get(channel, 0)
+            out[channel] = row
+        return out
+
     def lcm_report(self) -> dict:
-        out = dict(driver=self.driver.counts, controller=self.controller.counts)
+        out = dict(driver=self.driver.counts, controller=self.controller.counts, messages=self.messages())
         for name, link in (("driver_link", self.driver.link), ("controller_link", self.controller.link)):
             if link is not None:
                 out[name] = link.stats
@@ -189,6 +226,7 @@ def run_driver_loop(driver: SimDriver, bus, duration_s=None, realtime_rate: floa
     ``realtime_rate`` x wall clock; 0: as fast as possible) until
     ``duration_s`` of scenario time (None: forever) or Ctrl-C. Commands are
     handled while it waits. Returns the exit code (0; 1 if the driver aborted)."""
+    bus = as_bus(bus)
     T = driver.period
     wall0 = time.monotonic()
     k = 0
@@ -200,8 +238,7 @@ def run_driver_loop(driver: SimDriver, bus, duration_s=None, realtime_rate: floa
                     after_step(t)
                 k += 1
                 if duration_s is not None and t >= duration_s - 1e-12:
-                    while bus.HandleSubscriptions(0) > 0:  # deliver the last messages (e.g. to a log)
-                        pass
+                    bus.pump()  # deliver the last messages (e.g. to a log)
                     break
                 if realtime_rate > 0:
                     due = wall0 + k * T / realtime_rate
@@ -209,9 +246,8 @@ def run_driver_loop(driver: SimDriver, bus, duration_s=None, realtime_rate: floa
                         left = due - time.monotonic()
                         if left <= 0:
                             break
-                        bus.HandleSubscriptions(max(1, int(left * 1e3)))
-                while bus.HandleSubscriptions(0) > 0:
-                    pass
+                        bus.pump(max(1, int(left * 1e3)))
+                bus.pump()
         except DriverAborted as e:
             print(f"rcm-drake sim-driver: error: {e}", file=out)
             return 1
@@ -227,11 +263,12 @@ def run_control_loop(controller: LcmController, bus, duration_s=None, wait_s: fl
     until ``duration_s`` of controller time (None: forever) or Ctrl-C.
     ``on_wait()`` is called whenever a wait timed out with nothing received
     (e.g. a test's driver). Returns the exit code."""
+    bus = as_bus(bus)
     waited = 0.0
     with _Stop() as stop:
         try:
             while not stop.requested:
-                received = bus.HandleSubscriptions(int(wait_s * 1e3))
+                received = bus.pump(int(wait_s * 1e3))
                 if received == 0:
                     waited += wait_s
                     if on_wait is not None:
@@ -241,8 +278,6 @@ def run_control_loop(controller: LcmController, bus, duration_s=None, wait_s: fl
                         waited = 0.0
                     continue
                 waited = 0.0
-                while bus.HandleSubscriptions(0) > 0:
-                    pass
                 controller.poll()
                 if controller.link is not None:
                     controller.link.tick(controller.t)

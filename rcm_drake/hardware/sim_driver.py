@@ -51,6 +51,7 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
+from rcm_drake.lcm.bus import StreamGuard, as_bus
 from rcm_drake.lcm.links import LinkFaults, faulty_publisher
 from rcm_drake.lcm.messages import FtSender, SignalSender, command_problem
 from rcm_drake.plant.measured_signals import MeasuredJointSignals
@@ -126,14 +127,14 @@ class SimDriver:
             raise ValueError(f"control_period_s ({s.control_period_s}) must equal lcm.driver.status_period_s ({T})")
         self.n_invalid = d.invalid_utime_samples
         self.t0 = -self.n_invalid * T
-        self.bus = bus
+        self.bus = bus = as_bus(bus)
         # The ground truth travels like the status (its timing faults only).
         f = cfg.faults.status
         truth_faults = LinkFaults(latency_periods=f.latency_periods, drop_rate=f.drop_rate,
                                   jitter_periods=f.jitter_periods, seed=f.seed + 1)
         faults = {ch.status: (cfg.faults.status, lcmt_iiwa_status), ch.ft: (cfg.faults.ft, lcmt_force_torque),
                   ch.truth: (truth_faults, lcmt_drake_signal)}
-        pub_lcm, self.link = faulty_publisher(bus, faults)
+        pub_lcm, self.link = faulty_publisher(bus.lcm, faults)
         self.outbox = pub_lcm if self.link is not None else None
         measured = s.controller_inputs.mode == "measured"
 
@@ -252,14 +253,18 @@ class SimDriver:
         self.aborted = None
         self.events = []
         self.counts = dict(statuses=0, commands_received=0, commands_applied=0, commands_refused=0,
-                           commands_no_utime=0)
-        self._subscription = bus.Subscribe(ch.command, self._on_command)
+                           commands_no_utime=0, commands_repeated=0, commands_older=0, commands_foreign=0)
+        # Commands from one controller's stream only (rcm_drake.lcm.bus.StreamGuard).
+        self.command_guard = StreamGuard(max_jump_us=round(cfg.stream.max_jump_s * 1e6),
+                                         relock_after=max(1, round(cfg.stream.relock_s / T)))
+        self._foreign_reported = False
+        bus.subscribe(ch.command, self._on_command)
 
     # -- commands --------------------------------------------------------------
     def _event(self, event, reason):
         self.events.append(dict(t=round(self.t, 9), event=event, reason=reason))
 
-    def _on_command(self, data):
+    def _on_command(self, channel, data, source=None, seqno=None):
         data = bytes(data)
         self.counts["commands_received"] += 1
         if self.aborted:
@@ -285,6 +290,14 @@ class SimDriver:
                         f"a command with {'the wrong num_joints' if problem == 'num_joints' else problem + ' data'} "
                         "was refused; the last command stays in force")
             return
+        reason = self.command_guard.check(msg.utime, data, source)
+        if reason is not None:
+            self.counts[f"commands_{'repeated' if reason == 'repeat' else reason}"] += 1
+            if reason == "foreign" and not self._foreign_reported:
+                self._foreign_reported = True
+                self._event("command_foreign", "a command from another publisher (another source, or a "
+                            "utime off the controller's stream) was ignored; counted in commands_foreign")
+            return
         self._serializer.Deserialize(data, self._command_value.GetMutableData())
         self.counts["commands_applied"] += 1
 
@@ -297,8 +310,10 @@ class SimDriver:
     def step(self) -> float:
         """Advance to the next status time, publish status, F/T and truth; tick
         the fault link. Raises DriverAborted if the driver has aborted."""
+        self.bus.pump()  # the commands received since the last step
         if self.aborted:
             raise DriverAborted(self.aborted)
+        self.command_guard.tick()
         t = self.status_time(self.k)
         if t > self.t:
             self.simulator.AdvanceTo(t)

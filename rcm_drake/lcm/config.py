@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from rcm_drake.core.checks import bad, in_range, integer, nonneg, positive, whole_multiple
 from rcm_drake.lcm.links import LinkFaults, validate_link_faults
 
-__all__ = ["ChannelsConfig", "DriverConfig", "FaultsConfig", "LcmConfig", "validate_lcm_config",
+__all__ = ["ChannelsConfig", "DriverConfig", "FaultsConfig", "LcmConfig", "StreamConfig", "validate_lcm_config",
            "IIWA_STATUS_PERIOD_S"]
 
 #: pydrake.manipulation.kIiwaLcmStatusPeriod, the FRI send period in position mode.
@@ -57,6 +57,19 @@ class FaultsConfig:
 
 
 @dataclass
+class StreamConfig:
+    """Which publisher a receiver listens to (rcm_drake.lcm.bus.StreamGuard): the
+    first stream on a channel is kept; on udpm another source (sender address) is
+    ignored, and on any bus a message whose utime is more than ``max_jump_s``
+    ahead of the last one kept, or the last utime with other content. The driver
+    takes a new command stream after ``relock_s`` without a command of the kept
+    one (a restarted controller; it holds the last command meanwhile)."""
+
+    max_jump_s: float = 1.0
+    relock_s: float = 0.5
+
+
+@dataclass
 class LcmConfig:
     """``start_tolerance_rad``: the controller refuses to start when the first
     measured position is further than this from the scenario's start pose (its IK
@@ -68,6 +81,7 @@ class LcmConfig:
     channels: ChannelsConfig = field(default_factory=ChannelsConfig)
     driver: DriverConfig = field(default_factory=DriverConfig)
     faults: FaultsConfig = field(default_factory=FaultsConfig)
+    stream: StreamConfig = field(default_factory=StreamConfig)
     start_tolerance_rad: float = 0.01
     max_free_run_periods: int = 2
 
@@ -96,5 +110,7 @@ def validate_lcm_config(c: LcmConfig, where: str = "lcm") -> None:
         bad(f"{where}.driver.joint_limit_margin_deg", m, "a number in [0, 10] degrees")
     for name in ("status", "command", "ft"):
         validate_link_faults(getattr(c.faults, name), f"{where}.faults.{name}")
+    in_range(f"{where}.stream.max_jump_s", c.stream.max_jump_s, 0.01, 3600.0, "s")
+    in_range(f"{where}.stream.relock_s", c.stream.relock_s, 0.01, 3600.0, "s")
     positive(f"{where}.start_tolerance_rad", c.start_tolerance_rad)
     integer(f"{where}.max_free_run_periods", c.max_free_run_periods, 0, 10)

@@ -163,6 +163,10 @@ class FaultyLink:
             delay = faults.latency_periods + (rng.uniform(0.0, faults.jitter_periods) if faults.jitter_periods else 0.0)
             self._put(channel, item, int(math.ceil(delay - 1e-12)))
 
+    def pending(self) -> int:
+        """Messages taken from the outbox and not yet published (delayed)."""
+        return len(self._queue)
+
     def tick(self, now: float, pump=None) -> int:
         """Take the outbox's messages (sent at the sender's time ``now``), publish
         the ones due at this tick on ``dest`` in order, then ``pump()`` (e.g. the

@@ -12,6 +12,8 @@ from pathlib import Path
 
 from pydrake.lcm import DrakeLcm
 
+from rcm_drake.lcm.bus import as_bus
+
 __all__ = ["LcmLogWriter", "LogEvent", "read_log", "SYNC_WORD"]
 
 SYNC_WORD = 0xEDA1DA01
@@ -27,25 +29,33 @@ class LogEvent:
 
 
 class LcmLogWriter:
-    """Writes every message on ``bus`` (all channels) to the log file ``path``
-    as ``bus`` delivers it (when it is pumped). :meth:`close` flushes and
-    closes the file (also done when the writer is garbage-collected)."""
+    """Writes every message on ``bus`` (a :class:`rcm_drake.lcm.bus.Bus`, or a
+    DrakeLcm it wraps; all channels, every message: the Bus keeps them all) to the
+    log file ``path`` as ``bus`` delivers it (when it is pumped). ``count``:
+    messages written, ``per_channel``: per channel. :meth:`close` pumps the bus
+    once more, then flushes and closes the file (also done when the writer is
+    garbage-collected)."""
 
     def __init__(self, bus, path):
+        self.bus = as_bus(bus)
         self.path = Path(path).resolve()
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.path.exists():
             self.path.unlink()
         self._log = DrakeLcm(f"file://{self.path}?mode=w")
         self.count = 0
-        bus.SubscribeAllChannels(self._on_message)
+        self.per_channel = {}
+        self.bus.subscribe_all(self._on_message)
 
-    def _on_message(self, channel, data):
+    def _on_message(self, channel, data, source=None, seqno=None):
         if self._log is not None:
             self._log.Publish(channel, bytes(data))
             self.count += 1
+            self.per_channel[channel] = self.per_channel.get(channel, 0) + 1
 
     def close(self):
+        if self._log is not None:
+            self.bus.pump()
         self._log = None  # DrakeLcm's destructor closes the file
 
 
