@@ -67,6 +67,12 @@ def test_latency_and_lost_messages_keep_the_loop_stable():
         stats = links[link][channel]
         assert 0.02 < stats["dropped"] / stats["sent"] < 0.09, (channel, stats)
     assert links["controller"]["free_runs"] > 0  # lost statuses: the controller stepped on its own
+    # No message lost but those the fault model dropped (every channel, the session log too).
+    for channel, row in links["messages"].items():
+        assert row["injected"] == 0, channel
+        if "received" in row:
+            assert row["received"] == row["sent"] - row["dropped"], (channel, row)
+        assert row["logged"] == row["sent"] - row["dropped"], (channel, row)
     assert np.all(np.isfinite(r.signals["q_cmd"]))
 
 

@@ -4,13 +4,12 @@ import json
 import sys
 from pathlib import Path
 
-from pydrake.lcm import DrakeLcm
-
 from rcm_drake.control.servo_model import save_servo_model
 from rcm_drake.hardware.from_log import from_log
 from rcm_drake.hardware.lcm_controller import ControllerStartError, LcmController
 from rcm_drake.hardware.session import lcm_scenario, run_control_loop, run_driver_loop, run_via_lcm
 from rcm_drake.hardware.sim_driver import DriverAborted, SimDriver
+from rcm_drake.lcm.bus import Bus
 from rcm_drake.lcm.log import LcmLogWriter
 from rcm_drake.plant.robots import robot_label
 from rcm_drake.plant.station import RcmStation
@@ -29,8 +28,9 @@ __all__ = ["LCM_URL_HELP", "SERVO_MODEL_FILE", "add_parsers", "run_via_lcm_comma
 #: The servo model ``identify --out DIR`` writes in DIR.
 SERVO_MODEL_FILE = "servo_model.yaml"
 
-LCM_URL_HELP = ("LCM URL, e.g. udpm://239.255.76.67:7667?ttl=0 (a multicast route on this host is "
-                "needed) or memq:// (in-process only)")
+LCM_URL_HELP = ("LCM URL, e.g. udpm://239.255.76.67:7667?ttl=0 (multicast that stays on this host; "
+                "a multicast route is needed) or memq:// (in-process only); another host only with "
+                "--allow-network")
 
 
 def _scenario(args):
@@ -39,18 +39,20 @@ def _scenario(args):
     return lcm_scenario(s, note=lambda text: print(f"rcm-drake: {text}", file=sys.stderr))
 
 
-def _bus(url):
-
+def _bus(url, allow_network: bool = False) -> Bus:
+    """The bus of ``--lcm URL``: refused (ScenarioError: exit 2, one line) unless it stays
+    on this host (memq://, udpm with ttl=0) or ``--allow-network`` is given (then a
+    warning line names the risk)."""
     try:
-        return DrakeLcm(url)
-    except RuntimeError as e:
+        return Bus(url, allow_network=allow_network)
+    except (RuntimeError, OSError) as e:
         raise ScenarioError(f"--lcm {url!r}: {' '.join(str(e).split())}; allowed: {LCM_URL_HELP}") from None
 
 
 def sim_driver_command(args) -> int:
 
     s = _scenario(args)
-    bus = _bus(args.lcm)
+    bus = _bus(args.lcm, args.allow_network)
     writer = LcmLogWriter(bus, args.lcm_log) if args.lcm_log else None
     driver = SimDriver(s, bus)
     print(f"rcm-drake sim-driver: {robot_label(s.robot)} on {args.lcm}: status every {driver.period * 1e3:g} ms on "
@@ -64,7 +66,7 @@ def sim_driver_command(args) -> int:
 def control_command(args) -> int:
 
     s = _scenario(args)
-    bus = _bus(args.lcm)
+    bus = _bus(args.lcm, args.allow_network)
     writer = LcmLogWriter(bus, args.lcm_log) if args.lcm_log else None
     controller = LcmController(s, bus)
     print(f"rcm-drake control: {s.controller} on {args.lcm}, paced by {s.lcm.channels.status}; Ctrl-C stops",
@@ -150,6 +152,9 @@ def add_parsers(sub) -> None:
             p.add_argument("--duration", type=float, default=None, metavar="S",
                            help="stop after S seconds of scenario time (default: run until Ctrl-C)")
             p.add_argument("--lcm-log", metavar="PATH", help="write every message seen to an LCM log")
+            p.add_argument("--allow-network", action="store_true",
+                           help="accept an LCM URL that reaches other hosts (udpm ttl > 0, other "
+                                "providers): LCM has no authentication, anyone there can move the robot")
 
     p = sub.add_parser("sim-driver", help="the simulated station behind Drake's iiwa driver messages",
                        description="Run the station (robot, F/T, trocar motion) behind IIWA_STATUS / "

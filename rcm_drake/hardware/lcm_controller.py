@@ -40,10 +40,10 @@ import sys
 
 import numpy as np
 from drake import lcmt_drake_signal, lcmt_force_torque, lcmt_iiwa_command, lcmt_iiwa_status
+from pydrake.common.value import AbstractValue
 from pydrake.manipulation import IiwaCommandSender, IiwaControlMode, IiwaStatusReceiver
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, TriggerType
-from pydrake.common.value import AbstractValue
 from pydrake.systems.lcm import LcmPublisherSystem, _Serializer_
 from pydrake.systems.primitives import Demultiplexer, LogVectorOutput, Multiplexer, TrajectorySource
 

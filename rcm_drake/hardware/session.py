@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+
 from rcm_drake.analysis.metrics import compute_metrics, write_metrics
 from rcm_drake.hardware.lcm_controller import LcmController
 from rcm_drake.hardware.sim_driver import DriverAborted, SimDriver
