@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from rcm_drake.hardware.session import run_via_lcm
+from rcm_drake.lcm.log import read_log
 from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 from rcm_drake.studies.lcm_bench import FAULTS_LATENCY_DROPS, compare_runs
@@ -45,7 +46,7 @@ def test_via_lcm_matches_the_directly_wired_loop(name, overrides):
     assert c["steps"] == len(lcm.signals["t"]) and c["free_runs"] == 0 and c["num_joints"] == 0
 
 
-def test_latency_and_lost_messages_keep_the_loop_stable():
+def test_latency_and_lost_messages_keep_the_loop_stable(tmp_path):
     """One status period of latency on the driver's messages, 5 % of the
     messages of every channel lost: stable, steady RCM error <= 0.5 mm on measured
     inputs (the default; 0.40 mm on this 4 s run, seed 0; over 20 s and three seeds
@@ -56,7 +57,7 @@ def test_latency_and_lost_messages_keep_the_loop_stable():
     s = load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml", overrides=[
         "duration_s=4", T5, *FAULTS_LATENCY_DROPS, "controller_inputs.servo_model=nominal"])
     assert s.controller_inputs.mode == "measured"
-    r = run_via_lcm(s, figures=False, replay=False)
+    r = run_via_lcm(s, figures=False, replay=False, log_path=tmp_path / "session.lcmlog")
     m = r.metrics
     assert m["nan_free"]
     assert m["rcm_error_mm"]["steady_max"] <= 0.5
@@ -73,6 +74,10 @@ def test_latency_and_lost_messages_keep_the_loop_stable():
         if "received" in row:
             assert row["received"] == row["sent"] - row["dropped"], (channel, row)
         assert row["logged"] == row["sent"] - row["dropped"], (channel, row)
+    on_file = {}
+    for event in read_log(tmp_path / "session.lcmlog"):
+        on_file[event.channel] = on_file.get(event.channel, 0) + 1
+    assert on_file == {channel: row["logged"] for channel, row in links["messages"].items()}
     assert np.all(np.isfinite(r.signals["q_cmd"]))
 
 
