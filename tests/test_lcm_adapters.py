@@ -254,41 +254,6 @@ def test_command_in_force_reports_then_predicts_with_the_observed_lag():
     np.testing.assert_array_equal(block.p_output.Eval(ctx), sent[4])
 
 
-def test_command_in_force_flags_a_lost_command():
-    """The status reports the previous command again while the controller's commands
-    changed: the one sent was lost (the driver held the last): p is the reported
-    command, flagged 0.5 (the servo will make a double step); a command stream at rest
-    (repeated commands) is not flagged."""
-    n = 2
-    q0 = np.zeros(n)
-    block = CommandInForce(n, T, q0)
-    ctx = block.CreateDefaultContext()
-    utime0 = 2_000_000
-    sent = [np.full(n, 0.01 * k) for k in range(10)]
-    flags = []
-    for k in range(8):
-        ctx.SetTime(k * T)
-        block.command_input.FixValue(ctx, np.concatenate([sent[k - 1] if k else q0, np.zeros(n)]))
-        block.time_input.FixValue(ctx, [(utime0 + 5000 * k) * 1e-6])
-        reported = sent[k - 1] if k >= 1 else q0  # no latency
-        if k == 5:
-            reported = sent[3]  # the command sent after update 4 was lost
-        block.pc_input.FixValue(ctx, reported)
-        np.testing.assert_array_equal(block.p_output.Eval(ctx), reported)
-        flags.append(block.predicted_output.Eval(ctx)[0])
-        _step(block, ctx, k * T)
-    assert flags == [0, 0, 0, 0, 0, 0.5, 0, 0]
-    rest = CommandInForce(n, T, q0)  # at rest: the same command every period, never flagged
-    ctx = rest.CreateDefaultContext()
-    for k in range(5):
-        ctx.SetTime(k * T)
-        rest.command_input.FixValue(ctx, np.zeros(2 * n))
-        rest.time_input.FixValue(ctx, [(utime0 + 5000 * k) * 1e-6])
-        rest.pc_input.FixValue(ctx, q0)
-        assert rest.predicted_output.Eval(ctx)[0] == 0
-        _step(rest, ctx, k * T)
-
-
 def _status(utime, n=7, q=0.1):
     m = lcmt_iiwa_status()
     m.utime, m.num_joints = utime, n

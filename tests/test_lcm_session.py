@@ -49,11 +49,11 @@ def test_via_lcm_matches_the_directly_wired_loop(name, overrides):
 def test_latency_and_lost_messages_keep_the_loop_stable(tmp_path):
     """One status period of latency on the driver's messages, 5 % of the
     messages of every channel lost: stable, steady RCM error <= 0.5 mm on measured
-    inputs (the default; 0.40 mm on this 4 s run, seed 0; over 20 s and three seeds
-    0.50-0.88 mm, docs/lcm.md); the messages were really delayed and lost. The servo
-    model is stated ``nominal``: at a 5 ms period the loop is hypersensitive to it
-    (docs/servo_identification.md), and with the start-up identified one this run gives
-    0.66 mm (seen on 2026-12-18; the combined faults are issue 21's)."""
+    inputs (the default; 0.40 mm on this 4 s run, seed 0, docs/lcm.md); the messages
+    were really delayed and lost, and every message not dropped by the fault model was
+    received and logged. The servo model is stated ``nominal``: at a 5 ms period the
+    loop is hypersensitive to it (docs/servo_identification.md); the identified one:
+    test_the_identified_servo_model_under_combined_faults."""
     s = load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml", overrides=[
         "duration_s=4", T5, *FAULTS_LATENCY_DROPS, "controller_inputs.servo_model=nominal"])
     assert s.controller_inputs.mode == "measured"
@@ -79,6 +79,23 @@ def test_latency_and_lost_messages_keep_the_loop_stable(tmp_path):
         on_file[event.channel] = on_file.get(event.channel, 0) + 1
     assert on_file == {channel: row["logged"] for channel, row in links["messages"].items()}
     assert np.all(np.isfinite(r.signals["q_cmd"]))
+
+
+def test_the_identified_servo_model_under_combined_faults():
+    """The same faults with the default (identified) servo model: stable, no NaN, the
+    supervisor never holds, but the 0.45 mm target is NOT met (0.66 mm on this 4 s
+    run): with this model latency alone gives 0.45 mm over 20 s; what compounds is the
+    model's 0.4-0.6 % error, not the message path (docs/lcm.md, issue 21). A bound that
+    catches a loop going unstable (10 mm and more) or frozen."""
+    s = load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml", overrides=[
+        "duration_s=4", T5, *FAULTS_LATENCY_DROPS])
+    assert s.controller_inputs.servo_model == "identified"
+    r = run_via_lcm(s, figures=False, replay=False)
+    m = r.metrics
+    assert m["nan_free"]
+    assert m["rcm_error_mm"]["steady_max"] <= 0.8
+    status = r.signals["supervisor_status"]
+    assert not np.any(status[:, 1] > 0.5) and not np.any(status[:, 6] > 0.5)  # never frozen, never holding
 
 
 def test_ideal_inputs_over_the_truth_channel_stay_stable_with_latency_and_lost_messages():

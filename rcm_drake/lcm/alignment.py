@@ -64,21 +64,6 @@ class SampleAlignment(LeafSystem):
             other = other or self.uncertain_input.Eval(context)[0] >= 0.5 or k - last <= self.settle_samples
         output.SetAtIndex(0, 1.0 if stale or other else 0.0)
 
-    def _lost_command(self, context, k, k_last, lag, pc) -> bool:
-        """The driver kept the previous command in force (the one the controller sent
-        for this sample was lost): every joint's reported command is the last one
-        reported while the commands sent ``lag`` samples before changed."""
-        if k_last != k - 1 or k < 2:
-            return False
-        if not np.array_equal(pc, context.get_discrete_state(self._reported).value()):
-            return False
-        m = k - int(lag)
-        sent = context.get_discrete_state(self._sent).value().reshape(self.H, self.n)
-        now = self.command_input.Eval(context)[:self.n] if m == k else sent[m % self.H]
-        if not (0 <= m - 1 <= k_last and k - (m - 1) < self.H):
-            return False
-        return not np.array_equal(now, sent[(m - 1) % self.H])
-
     def _update(self, context, discrete_state):
         k = sample_index(context.get_time(), self.period)
         info = discrete_state.get_mutable_vector(self._utime0)
@@ -116,21 +101,6 @@ class SampleHold(LeafSystem):
         else:
             output.SetFromVector(self.u_input.Eval(context))
 
-    def _lost_command(self, context, k, k_last, lag, pc) -> bool:
-        """The driver kept the previous command in force (the one the controller sent
-        for this sample was lost): every joint's reported command is the last one
-        reported while the commands sent ``lag`` samples before changed."""
-        if k_last != k - 1 or k < 2:
-            return False
-        if not np.array_equal(pc, context.get_discrete_state(self._reported).value()):
-            return False
-        m = k - int(lag)
-        sent = context.get_discrete_state(self._sent).value().reshape(self.H, self.n)
-        now = self.command_input.Eval(context)[:self.n] if m == k else sent[m % self.H]
-        if not (0 <= m - 1 <= k_last and k - (m - 1) < self.H):
-            return False
-        return not np.array_equal(now, sent[(m - 1) % self.H])
-
     def _update(self, context, discrete_state):
         if not self._holding(context):
             discrete_state.get_mutable_vector(self._state).SetFromVector(self.u_input.Eval(context))
@@ -143,14 +113,8 @@ class CommandInForce(LeafSystem):
     Inputs ``position_commanded`` (n: the status's joint_position_commanded),
     ``time_measured`` (1: the status's time, s on the driver's clock) and
     ``robot_desired_state`` (2n: the controller's command before its update).
-    Outputs ``p`` (n) and ``predicted`` (1: 1 when p is a prediction, 0.5 when
-    p is the reported command but the one sent for this sample was lost: the
-    driver held the previous one, so the servo makes a double step next and the
-    model's acceleration is not trusted; both >= 0.5 hold the estimator through
-    :class:`SampleAlignment`'s ``uncertain``). At controller sample k (period T, t = k T): if the status is
-    that of sample k, its reported command (flagged 0.5 when every joint's
-    reported command is the last one reported while the commands sent changed);
-    else (a catch-up after lost
+    Outputs ``p`` (n) and ``predicted`` (1: 1 when p is a prediction). At controller sample k (period T, t = k T): if the status is
+    that of sample k, its reported command; else (a catch-up after lost
     statuses, or a step without a new status) the command the controller sent
     ``lag`` samples before, ``lag`` being how many samples the reported commands
     trailed the sent ones at the last status that matched one (0 without
@@ -199,7 +163,7 @@ class CommandInForce(LeafSystem):
         out = np.empty(n + 1)
         if math.isnan(utime0) or self._status_sample(context, utime0) == k:
             out[:n] = pc  # the status of this sample
-            out[n] = 0.5 if self._lost_command(context, k, k_last, lag, pc) else 0.0
+            out[n] = 0.0
         else:
             # sent[m]: the controller's output before update m (the command it sent after update m - 1)
             m = k - int(lag)
@@ -211,21 +175,6 @@ class CommandInForce(LeafSystem):
                 out[:n] = context.get_discrete_state(self._reported).value()
             out[n] = 1.0
         value.set_value(out)
-
-    def _lost_command(self, context, k, k_last, lag, pc) -> bool:
-        """The driver kept the previous command in force (the one the controller sent
-        for this sample was lost): every joint's reported command is the last one
-        reported while the commands sent ``lag`` samples before changed."""
-        if k_last != k - 1 or k < 2:
-            return False
-        if not np.array_equal(pc, context.get_discrete_state(self._reported).value()):
-            return False
-        m = k - int(lag)
-        sent = context.get_discrete_state(self._sent).value().reshape(self.H, self.n)
-        now = self.command_input.Eval(context)[:self.n] if m == k else sent[m % self.H]
-        if not (0 <= m - 1 <= k_last and k - (m - 1) < self.H):
-            return False
-        return not np.array_equal(now, sent[(m - 1) % self.H])
 
     def _update(self, context, discrete_state):
         n = self.n
@@ -239,7 +188,7 @@ class CommandInForce(LeafSystem):
         command = self.command_input.Eval(context)[:n]
         sent[k % self.H] = command  # the command in the controller's output before update k
         out = self._cache.Eval(context)
-        if out[n] < 1.0:  # a reported command: how far it trails what was sent
+        if out[n] == 0.0:  # a reported command: how far it trails what was sent
             pc = out[:n]
             backs = [back for back in range(0, min(self.H - 1, k + 1))
                      if np.array_equal(sent[(k - back) % self.H], pc)]
