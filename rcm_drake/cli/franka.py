@@ -22,6 +22,7 @@ from rcm_drake.hardware.franka_controller import (
 )
 from rcm_drake.hardware.franka_session import franka_missing, run_via_franka_sim, summary
 from rcm_drake.hardware.franka_sim import position_law_lag_s, serve
+from rcm_drake.lcm.bus import check_bus_url
 from rcm_drake.plant.robots import robot_label
 from rcm_drake.scenario import dump_scenario, load_scenario
 
@@ -65,6 +66,7 @@ def control_franka_command(args) -> int:
     s = franka_scenario(load_scenario(args.scenario, overrides=args.set or []), note=_note)
     if args.duration is not None:
         s.duration_s = float(args.duration)
+    check_bus_url(args.lcm, getattr(args, "allow_network", False))  # the lockdown, as for the LCM controller
     try:
         bus = DrakeLcm(args.lcm)
     except RuntimeError as e:
