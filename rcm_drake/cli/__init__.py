@@ -6,7 +6,8 @@ parsers and help texts and calling the library:
 - :mod:`~rcm_drake.cli.sweep`: ``sweep``;
 - :mod:`~rcm_drake.cli.screenshot`: ``screenshot``;
 - :mod:`~rcm_drake.cli.lcm`: ``sim-driver``, ``control``, ``from-log``, ``identify``
-  and ``run --via-lcm`` (docs/lcm.md).
+  and ``run --via-lcm`` (docs/lcm.md);
+- :mod:`~rcm_drake.cli.soak`: ``soak`` (docs/soak.md).
 
 Every command returns its exit status; a :class:`ScenarioError` (bad input) becomes
 one line on stderr and exit status 2.
@@ -14,7 +15,7 @@ one line on stderr and exit status 2.
 import argparse
 import sys
 
-from rcm_drake.cli import bench, lcm, run, screenshot, sweep
+from rcm_drake.cli import bench, lcm, run, screenshot, soak, sweep
 from rcm_drake.core.checks import ScenarioError
 
 __all__ = ["make_parser", "main"]
@@ -30,6 +31,7 @@ def make_parser() -> argparse.ArgumentParser:
     bench.add_parsers(sub)
     sweep.add_parsers(sub)
     lcm.add_parsers(sub)
+    soak.add_parsers(sub)
     return parser
 
 

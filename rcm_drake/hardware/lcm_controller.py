@@ -98,7 +98,7 @@ class LcmController:
     ``warn(text)`` is told so once, when it is built (default: a line on stderr)."""
 
     def __init__(self, scenario, bus, log: bool = False, station: RcmStation | None = None,
-                 warn=_warn):
+                 warn=_warn, resume: dict | None = None):
         s = self.scenario = scenario
         cfg = self.config = scenario.lcm
         ch = cfg.channels
@@ -253,6 +253,10 @@ class LcmController:
         #: the ground-truth channel read (ideal), and whether a message came on it
         self.truth_channel = None if measured else ch.truth
         self._truth_seen, self._truth_waits = False, 0
+        #: a restart (rcm_drake/hardware/soak.py): ``{"utime0": us, "eta": eta}``, the
+        #: session's time origin and the RCM re-taken from the measured shaft; the
+        #: station's q0 is then the command in force (see :meth:`_start`)
+        self.resume = resume
         if self.truth_channel is not None:
             self._truth_subscription = bus.Subscribe(ch.truth, self._on_truth)
 
@@ -354,8 +358,7 @@ class LcmController:
         if not self.started:
             if not self._check_truth():
                 return False
-            self._start(latest)
-            k = 0
+            k = self._start(latest)
         else:
             k = self._tick_of(latest.utime)
             if k > self.k + 1:
@@ -390,10 +393,20 @@ class LcmController:
                 f"the robot is {err:.4f} rad from the scenario's start pose (joint "
                 f"{int(np.argmax(np.abs(q - self.q0))) + 1}); allowed: lcm.start_tolerance_rad = "
                 f"{self.config.start_tolerance_rad} rad. Move it to the start pose first: the IK starts there.")
+        if self.resume is not None:  # a restart: the session's clock, the RCM where the shaft is
+            self.utime0 = int(self.resume["utime0"])
+            k = self._tick_of(msg.utime)
+            self.context.SetTime(k * self.period)
+            self.simulator.Initialize()
+            ik = self.controller.blocks["ik"]
+            ik.GetMyMutableContextFromRoot(self.context).SetDiscreteState(ik.eta_state, [float(self.resume["eta"])])
+            self.started = True
+            return k
         self.utime0 = msg.utime
         self.context.SetTime(0.0)
         self.simulator.Initialize()
         self.started = True
+        return 0
 
     def _advance(self, k: int):
         t = k * self.period

@@ -117,7 +117,7 @@ class SimDriver:
     somebody pumps the bus). ``events``: {t, event, reason}; ``counts``: message
     counters. With ``log``, the station's signals are logged (``signals()``)."""
 
-    def __init__(self, scenario, bus, log: bool = False):
+    def __init__(self, scenario, bus, log: bool = False, truth_faults: bool = True):
         s = self.scenario = scenario
         cfg = self.config = scenario.lcm
         d, ch = cfg.driver, cfg.channels
@@ -129,10 +129,11 @@ class SimDriver:
         self.bus = bus
         # The ground truth travels like the status (its timing faults only).
         f = cfg.faults.status
-        truth_faults = LinkFaults(latency_periods=f.latency_periods, drop_rate=f.drop_rate,
+        truth_link_faults = LinkFaults(latency_periods=f.latency_periods, drop_rate=f.drop_rate,
                                   jitter_periods=f.jitter_periods, seed=f.seed + 1)
-        faults = {ch.status: (cfg.faults.status, lcmt_iiwa_status), ch.ft: (cfg.faults.ft, lcmt_force_torque),
-                  ch.truth: (truth_faults, lcmt_drake_signal)}
+        faults = {ch.status: (cfg.faults.status, lcmt_iiwa_status), ch.ft: (cfg.faults.ft, lcmt_force_torque)}
+        if truth_faults:  # False (the soak's recorder): the ground truth goes out unharmed
+            faults[ch.truth] = (truth_link_faults, lcmt_drake_signal)
         pub_lcm, self.link = faulty_publisher(bus, faults)
         self.outbox = pub_lcm if self.link is not None else None
         measured = s.controller_inputs.mode == "measured"
