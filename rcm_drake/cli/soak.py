@@ -12,7 +12,8 @@ __all__ = ["add_parsers"]
 def soak_command(args) -> int:
     config = SoakConfig(minutes=args.minutes, restart_controller_at_s=list(args.restart_controller_at or []),
                         decimate=args.decimate, log_piece_mb=args.log_piece_mb,
-                        log_keep_pieces=args.log_keep_pieces, figures=not args.no_figures)
+                        log_keep_pieces=args.log_keep_pieces, figures=not args.no_figures,
+                        outage_realtime_rate=args.outage_realtime_rate)
     record = run_soak(args.scenario, args.out, config, overrides=args.set or [], progress=not args.quiet)
     summary = dict(reason=record["reason"], t_end_s=record["t_end_s"], wall_s=record["wall_s"],
                    per_minute=[{k: m[k] for k in ("minute", "rcm_error_mm_max", "port_force_N_max", "rss_mb")}
@@ -54,6 +55,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--log-piece-mb", type=float, default=64.0, help="size of one piece of the LCM log (MB)")
     p.add_argument("--log-keep-pieces", type=int, default=16,
                    help="pieces kept on disk: the first and the newest (default 16)")
+    p.add_argument("--outage-realtime-rate", type=float, default=1.0, metavar="R",
+                   help="the driver's pace while no controller runs, x real time (default 1: the outage lasts "
+                        "as long in simulated time as the new controller takes to start)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(fn=soak_command)

@@ -47,7 +47,8 @@ from drake import lcmt_drake_signal, lcmt_iiwa_status
 from pydrake.lcm import DrakeLcm
 
 from rcm_drake.analysis.metrics import compute_metrics, write_metrics
-from rcm_drake.core.checks import ScenarioError, bad, integer, positive
+from rcm_drake.control.servo_model import save_servo_model
+from rcm_drake.core.checks import bad, integer, positive
 from rcm_drake.hardware.lcm_controller import ControllerStartError, LcmController
 from rcm_drake.hardware.session import lcm_scenario
 from rcm_drake.hardware.sim_driver import DriverAborted, SimDriver
@@ -60,6 +61,7 @@ from rcm_drake.plant import names
 from rcm_drake.plant.robots import robot_label
 from rcm_drake.plant.station import RcmStation
 from rcm_drake.scenario import dump_scenario, load_scenario, station_config
+from rcm_drake.sim.identification import servo_model_for
 from rcm_drake.sim.provenance import controller_inputs_record
 from rcm_drake.sim.signals import assemble_signals
 
@@ -597,6 +599,12 @@ def run_soak(scenario_path, out_dir, config: SoakConfig, overrides=(), progress:
     log = RotatingLogWriter(out_dir, "session", piece_bytes=int(config.log_piece_mb * (1 << 20)),
                             keep_pieces=config.log_keep_pieces)
     station = RcmStation(station_config(s))
+    # The servo model, identified once at the start pose and used by every controller
+    # (a restart cannot excite the joints with the instrument in the port).
+    servo = servo_model_for(s.controller_inputs, s.control_period_s, station)
+    if servo is not None and s.controller_inputs.servo_model in ("identified", "nominal"):
+        path = save_servo_model(servo, out_dir / "servo_model.yaml").resolve()
+        overrides = [*overrides, f"controller_inputs.servo_model={path}"]
     rec = _Recorder(s, station, config)
     procs = {}
 
@@ -610,6 +618,9 @@ def run_soak(scenario_path, out_dir, config: SoakConfig, overrides=(), progress:
     wall0 = time.monotonic()
     procs["driver"] = _spawn("driver", scenario_path, overrides, config.minutes, url, out_dir, config)
     procs["controller"] = _spawn("controller", scenario_path, overrides, config.minutes, url, out_dir, config)
+    if progress:
+        print(f"rcm-drake soak: {robot_label(s.robot)}, {s.controller}, {config.minutes:g} min simulated on {url} "
+              f"(driver pid {procs['driver'].pid}, controller pid {procs['controller'].pid})", file=out, flush=True)
     incarnations = {}  # controller pid -> its last ACK
     todo = sorted(config.restart_controller_at_s)
     st = dict(final_k=None, final_reason=None, final_deadline=None, done=False, last_tick={}, next_rss=0.0,
@@ -640,7 +651,7 @@ def run_soak(scenario_path, out_dir, config: SoakConfig, overrides=(), progress:
                 if pct // 10 > st["progress"]:
                     st["progress"] = pct // 10
                     print(f"  {pct:3d}%  t = {t:.1f} / {s.duration_s:g} s, {time.monotonic() - wall0:.0f} s wall",
-                          file=out)
+                          file=out, flush=True)
         elif channel == ACK:
             m = json.loads(data)
             incarnations[m["pid"]] = m
@@ -724,7 +735,6 @@ def _restart_record(rec, r) -> dict:
         # the first command, less the motion it carries (qdot T): where the controller started
         out["command_jump_rad"] = float(np.max(np.abs(q2 - rec.T * qd2 - held)))
         out["first_step_rad"] = float(np.max(np.abs(q2 - held)))
-        out["start_state_vs_held_rad"] = float(np.max(np.abs(r["_q_state_first"] - held)))
         out["measured_vs_held_rad"] = float(np.max(np.abs(r["_q_meas_at_first"] - held)))
     out["encoder_resolution_rad"] = resolution
     series = rec.series.get(rec.restarts.index(r), [])
@@ -774,6 +784,8 @@ def _message_record(s, last_tick, incarnations, wire) -> dict:
         if receiver:
             rec["received"][receiver] = rx.get(name, 0)
             rec["wire_gaps"][receiver] = gaps.get(name, 0)
+            # on the wire while no controller ran (between a kill and the new one's socket)
+            rec["not_received_while_restarting"] = delivered - rx.get(name, 0) - gaps.get(name, 0)
         out[name] = rec
     out["counted_by"] = ("the fault links' own counters (rcm_drake/lcm/links.FaultyLink.stats: sent, dropped) "
                          "and the soak's wire sockets (rcm_drake/hardware/udpm_wire.UdpmSocket: delivered = "
