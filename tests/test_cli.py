@@ -6,7 +6,7 @@ from rcm_drake import cli
 
 COMMANDS = {"run": "run", "resolve": "run", "list": "run", "bench": "bench", "sweep": "sweep",
             "screenshot": "screenshot", "sim-driver": "lcm", "control": "lcm",
-            "from-log": "lcm", "identify": "lcm"}
+            "from-log": "lcm", "identify": "lcm", "soak": "soak", "soak-process": "soak"}
 
 
 def subparsers(parser):
