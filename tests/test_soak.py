@@ -17,7 +17,9 @@ import numpy as np
 import pytest
 
 from rcm_drake.analysis.metrics import rcm_error_m
+from rcm_drake.core.checks import ScenarioError
 from rcm_drake.hardware.soak import RECOVERY_MM, SoakConfig, run_soak
+from rcm_drake.hardware.udpm_wire import RotatingLogWriter, UdpmSocket, free_port, loopback_url
 from rcm_drake.lcm.log import read_log
 from rcm_drake.scenario import DIAGRAMS_DIR
 
@@ -53,7 +55,7 @@ def restart_run(tmp_path_factory):
 @pytest.fixture(scope="module")
 def fault_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("soak_faults")
-    return out, run_soak(SOAK, out, SoakConfig(minutes=0.1, figures=False), progress=False)
+    return out, run_soak(SOAK, out, SoakConfig(minutes=0.1, figures=False, decimate=5), progress=False)
 
 
 def test_restart_without_a_jump_and_back_under_half_a_millimetre(restart_run):
@@ -127,7 +129,58 @@ def test_messages_lost_are_the_fault_models_drops_only(fault_run):
             assert msgs[name]["not_received_while_restarting"] == 0
     assert msgs["RCM_SIM_TRUTH"]["dropped"] == 0  # the recorder's instrument goes out unharmed
     (minute,) = record["per_minute"]
-    assert minute["samples"] == 1201 and minute["t_end_s"] == pytest.approx(6.0)
+    assert minute["samples"] == 1201 and minute["t_end_s"] == pytest.approx(6.0)  # every tick, decimated or not
+
+
+def test_signals_decimated_outside_full_rate_windows(fault_run):
+    out, record = fault_run
+    t = np.load(out / "signals.npz")["t"]
+    k = np.round(t / 0.005).astype(int)
+    windows = record["full_rate_windows"]
+    inside = np.array([any(a <= ti <= b for a, b in windows) for ti in t])
+    assert np.all(k[~inside] % 5 == 0)
+    assert (~inside).sum() >= 20
+    assert len(t) < 1200  # decimated
+    for a, b in windows:  # full rate inside a window (a tick without telemetry is a gap)
+        ks = k[(t >= a) & (t <= b)]
+        assert len(ks) >= 0.9 * (min(b, 6.0) - max(a, 0.0)) / 0.005
+
+
+def test_the_wire_refuses_a_url_that_leaves_the_host_and_counts_gaps():
+    with pytest.raises(ScenarioError, match="ttl=0"):
+        UdpmSocket("udpm://239.255.76.67:7667?ttl=1")
+    with pytest.raises(ScenarioError, match="multicast"):
+        UdpmSocket("udpm://192.168.1.5:7667?ttl=0")
+    url = loopback_url(free_port())
+    a, b = UdpmSocket(url), UdpmSocket(url, channels={"X"})
+    try:
+        for i in range(200):  # a burst: every datagram is kept
+            a.send("X", bytes([i % 256]) * 100)
+            if i == 50:
+                a._seq_out["X"] += 3  # three datagrams "lost" on the way
+        a.send("Y", b"ignored")
+        got = []
+        end = time.monotonic() + 2.0
+        while len(got) < 200 and time.monotonic() < end:
+            got += b.recv(0.1)
+        assert len(got) == 200 and {c for c, _, _ in got} == {"X"}
+        assert b.gaps == {"X": 3} and b.received == {"X": 200}
+    finally:
+        a.close()
+        b.close()
+
+
+def test_rotating_log_keeps_the_first_and_the_newest_pieces(tmp_path):
+    log = RotatingLogWriter(tmp_path, "s", piece_bytes=4000, keep_pieces=3, flush_every=1)
+    for i in range(300):
+        log.write("CH", bytes(90), timestamp_us=i)
+    log.close()
+    pieces = sorted(tmp_path.glob("s.*.lcmlog"))
+    assert len(pieces) == 3 and pieces[0].name == "s.000.lcmlog" and log.pieces_deleted > 0
+    assert all(p.stat().st_size <= 4000 for p in pieces)
+    numbers = [e.number for p in pieces for e in read_log(p)]
+    assert numbers[0] == 0 and numbers[-1] == 299 and numbers == sorted(numbers)
+    assert log.bytes_written > log.bytes_on_disk() == sum(p.stat().st_size for p in pieces)
 
 
 def _start_cli(out, minutes, *extra):

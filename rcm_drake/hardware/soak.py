@@ -513,11 +513,11 @@ class _Recorder:
             if r.get("_first_t") is not None and abs(t - r["_first_t"] - self.T) < 1e-9:
                 r["_q_cmd_second"] = q_cmd
                 r["_qdot_cmd_second"] = tel["robot_desired_state"][self.n:]
+        # (the sensor's stale flag, which every lost F/T message raises, opens none)
         sup = tuple(tel["supervisor_status"].tolist()) if "supervisor_status" in tel else None
-        sensor = tuple(tel["sensor_status"].tolist()) if "sensor_status" in tel else None
-        if self.last_supervisor is not None and (sup, sensor) != self.last_supervisor:
+        if self.last_supervisor is not None and sup != self.last_supervisor:
             self.open_window(t - self.config.full_rate_before_s, t + self.config.full_rate_after_s)
-        self.last_supervisor = (sup, sensor)
+        self.last_supervisor = sup
         self.ring.append((j, row))
         while self.ring and self.ring[0][0] * self.T < t - self.config.full_rate_before_s:
             self.ring.pop(0)
