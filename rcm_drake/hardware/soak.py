@@ -412,6 +412,7 @@ class _Recorder:
         self.commands_seen = {}  # k -> last IIWA_COMMAND position
         self.max_step_rad = 0.0
         self._last_q_cmd = None
+        self.rss = {}
 
     # messages
     def on_message(self, channel, data):
@@ -468,8 +469,6 @@ class _Recorder:
             self._minute["rss_mb"] = dict(rss or self.rss)
             self.minutes.append(self._minute)
             self._minute = None
-
-    rss = {}
 
     def set_rss(self, rss: dict):
         self.rss = rss
@@ -808,7 +807,7 @@ def _write_folder(s, rec, out_dir, config, reason, wall, log, wire, last_tick, i
         log_bytes=log.bytes_written, log_bytes_on_disk=log.bytes_on_disk(),
         log_pieces=[p.name for p in log.pieces if p.exists()], log_pieces_deleted=log.pieces_deleted,
         log_piece_mb=config.log_piece_mb, restarts=restarts,
-        max_command_step_rad=rec.max_step_rad,
+        max_command_step_rad=rec.max_step_rad, driver_events=last_tick.get("events", []),
         exit_codes={role: p.returncode for role, p in procs.items()})
     (out_dir / "soak.json").write_text(json.dumps(record, indent=1, default=float))
     (out_dir / "scenario.yaml").write_text(dump_scenario(s))
