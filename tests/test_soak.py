@@ -42,13 +42,14 @@ def _log_counts(folder):
 @pytest.fixture(scope="module")
 def restart_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("soak_restart")
-    # The driver goes on at 0.1 x real time while no controller runs: the new process's
-    # start (a few seconds here) is an outage of a few tenths of a second, as a supervised
-    # restart of a compiled controller would be. (At real time the port moves up to 19 mm
-    # meanwhile, the estimate exceeds the supervisor's port_force_limit_N and the
-    # adaptation stays frozen until the breathing brings the port back: docs/soak.md.)
+    # A restart that takes 0.5 s (the driver alone for 0.5 s, then waiting), as a
+    # supervised restart of a compiled controller would; the new process's start here
+    # (several seconds on a loaded machine) is then no part of it. (At real time the port
+    # moves up to 19 mm meanwhile, the estimate exceeds the supervisor's
+    # port_force_limit_N and the adaptation stays frozen until the breathing brings the
+    # port back: docs/soak.md.)
     record = run_soak(BREATHING, out, SoakConfig(minutes=0.25, restart_controller_at_s=[5.0], figures=False,
-                                                 outage_realtime_rate=0.1), progress=False)
+                                                 outage_s=0.5), progress=False)
     return out, record
 
 
@@ -64,7 +65,7 @@ def test_restart_without_a_jump_and_back_under_half_a_millimetre(restart_run):
     (r,) = record["restarts"]
     assert r["completed"] and r["pid_new"] != r["pid_old"]
     assert abs(r["t_s"] - 5.0) < 0.05
-    assert 0.05 < r["outage_s"] < 2.0  # the driver held the command meanwhile
+    assert 0.5 <= r["outage_s"] < 0.6  # the driver held the command meanwhile
     # the commanded joints: no jump beyond the encoder resolution (the new controller
     # starts at the command in force; the measured position is further off than that)
     assert r["command_jump_rad"] <= r["encoder_resolution_rad"]
@@ -110,7 +111,7 @@ def _messages_balance(out, msgs, restarts=0):
         c = msgs[name]
         # (a message can still wait out its latency in the sender's link at the end)
         assert 0 <= c["sent"] - c["dropped"] - c["delivered"] <= 2, name
-        assert c["received"]["recorder"] == logged[name], name
+        assert c["received"]["recorder"] + c.get("repeated_while_waiting", 0) == logged[name], name
         # a killed controller may have sent a tick's messages after its last count
         assert 0 <= c["received"]["recorder"] - c["delivered"] <= 2 * restarts, name
         assert all(g == 0 for g in c["wire_gaps"].values()), name
@@ -128,6 +129,7 @@ def test_messages_lost_are_the_fault_models_drops_only(fault_run):
             assert msgs[name]["received"]["controller"] == msgs[name]["delivered"], name
             assert msgs[name]["not_received_while_restarting"] == 0
     assert msgs["RCM_SIM_TRUTH"]["dropped"] == 0  # the recorder's instrument goes out unharmed
+    assert set(record["targets"]["lost_beyond_fault_model"].values()) == {0}
     (minute,) = record["per_minute"]
     assert minute["samples"] == 1201 and minute["t_end_s"] == pytest.approx(6.0)  # every tick, decimated or not
 

@@ -13,7 +13,7 @@ def soak_command(args) -> int:
     config = SoakConfig(minutes=args.minutes, restart_controller_at_s=list(args.restart_controller_at or []),
                         decimate=args.decimate, log_piece_mb=args.log_piece_mb,
                         log_keep_pieces=args.log_keep_pieces, figures=not args.no_figures,
-                        outage_realtime_rate=args.outage_realtime_rate)
+                        outage_realtime_rate=args.outage_realtime_rate, outage_s=args.outage)
     record = run_soak(args.scenario, args.out, config, overrides=args.set or [], progress=not args.quiet)
     summary = dict(reason=record["reason"], t_end_s=record["t_end_s"], wall_s=record["wall_s"],
                    per_minute=[{k: m[k] for k in ("minute", "rcm_error_mm_max", "port_force_N_max", "rss_mb")}
@@ -28,7 +28,8 @@ def soak_command(args) -> int:
 
 def soak_process_command(args) -> int:
     config = SoakConfig(minutes=args.minutes, ack_timeout_s=args.ack_timeout,
-                        outage_realtime_rate=args.outage_realtime_rate, flow_window_ticks=args.flow_window)
+                        outage_realtime_rate=args.outage_realtime_rate, flow_window_ticks=args.flow_window,
+                        outage_s=args.outage_s)
     s = soak_scenario(args.scenario, args.set or [], args.minutes)
     if args.role == "driver":
         return driver_process(s, args.lcm, config)
@@ -58,6 +59,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--outage-realtime-rate", type=float, default=1.0, metavar="R",
                    help="the driver's pace while no controller runs, x real time (default 1: the outage lasts "
                         "as long in simulated time as the new controller takes to start)")
+    p.add_argument("--outage", type=float, metavar="S",
+                   help="instead: the driver goes on alone for S simulated seconds after a kill, then waits "
+                        "for the new controller (a restart that takes S, whatever the machine's load)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(fn=soak_command)
@@ -71,4 +75,5 @@ def add_parsers(sub) -> None:
     p.add_argument("--ack-timeout", type=float, default=5.0)
     p.add_argument("--outage-realtime-rate", type=float, default=1.0)
     p.add_argument("--flow-window", type=int, default=20)
+    p.add_argument("--outage-s", type=float, default=None)
     p.set_defaults(fn=soak_process_command)

@@ -65,7 +65,7 @@ from rcm_drake.sim.identification import servo_model_for
 from rcm_drake.sim.provenance import controller_inputs_record
 from rcm_drake.sim.signals import assemble_signals
 
-__all__ = ["SoakConfig", "validate_soak_config", "soak_scenario", "run_soak", "driver_process",
+__all__ = ["SoakConfig", "validate_soak_config", "soak_scenario", "run_soak", "soak_targets", "driver_process",
            "controller_process", "TICK", "ACK", "LOGGED", "CONTROL", "RECOVERY_MM"]
 
 #: The soak's own channels (JSON payloads): the driver's tick, the controller's
@@ -88,6 +88,9 @@ class SoakConfig:
     log's pieces (the first and the newest are kept). ``ack_timeout_s``: wall time the
     driver waits for the controller before it goes on alone.
     ``outage_realtime_rate``: the driver's pace without a controller (x real time).
+    ``outage_s``: if set, the driver goes on alone for this much simulated time instead
+    (as fast as it can), then waits for a controller: a restart that takes that long,
+    whatever this machine's load.
     ``flow_window_ticks``: how far the driver may run ahead of the recorder.
     ``stop_timeout_s``: wall time the processes get to stop. ``figures``: write the
     run folder's figures."""
@@ -102,6 +105,7 @@ class SoakConfig:
     log_keep_pieces: int = 16
     ack_timeout_s: float = 5.0
     outage_realtime_rate: float = 1.0
+    outage_s: float | None = None
     flow_window_ticks: int = 20
     stop_timeout_s: float = 30.0
     figures: bool = True
@@ -113,6 +117,8 @@ def validate_soak_config(c: SoakConfig, where: str = "soak") -> None:
         if not (isinstance(t, (int, float)) and 0 < t < c.minutes * 60):
             bad(f"{where}.restart_controller_at_s[{i}]", t, f"a time in (0, {c.minutes * 60:g}) s")
     integer(f"{where}.decimate", c.decimate, 0, 10000)
+    if c.outage_s is not None:
+        positive(f"{where}.outage_s", c.outage_s)
     for name in ("full_rate_before_s", "full_rate_after_s", "log_piece_mb", "ack_timeout_s",
                  "outage_realtime_rate", "stop_timeout_s"):
         positive(f"{where}.{name}", getattr(c, name))
@@ -170,7 +176,8 @@ def driver_process(s, url: str, config: SoakConfig, out=sys.stderr) -> int:
     bridge = Bridge(bus, wire, outgoing=(ch.status, ch.ft, ch.truth), incoming=(ch.command,))
     T = driver.period
     n_ticks = driver.n_invalid + int(round(s.duration_s / T)) + 1
-    st = dict(k=-1, ack=-2, logged=-2, present=False, pid=None, dead=set(), stop=None)
+    st = dict(k=-1, ack=-2, logged=-2, present=False, pid=None, dead=set(), stop=None, absent_t=0.0, repeats=0,
+              next_repeat=0.0)
     events = []
 
     def handle(messages):
@@ -190,11 +197,12 @@ def driver_process(s, url: str, config: SoakConfig, out=sys.stderr) -> int:
                 if m.get("stop"):
                     st["stop"] = "recorder"
                 if m.get("controller_down"):
-                    st["present"] = False
+                    st["present"], st["absent_t"] = False, driver.t
                     st["dead"].add(m.get("pid"))
 
     def tick_message(k, t, final=False, reason=None):
         return _encode(dict(k=k, t=t, final=final, reason=reason, pid=os.getpid(), counts=driver.counts,
+                            status_repeats=st["repeats"],
                             links=driver.link.stats if driver.link is not None else {}, wire=_wire_record(wire),
                             events=events[-4:]))
 
@@ -224,13 +232,23 @@ def driver_process(s, url: str, config: SoakConfig, out=sys.stderr) -> int:
             deadline = time.monotonic() + config.ack_timeout_s
             while True:
                 now = time.monotonic()
-                acked = st["ack"] >= k if st["present"] else now >= due
+                if st["present"]:
+                    acked = st["ack"] >= k
+                elif config.outage_s is not None:  # alone for outage_s, then wait for a controller
+                    acked = t - st["absent_t"] < config.outage_s - 1e-9
+                    if not acked and now >= st["next_repeat"] and ch.status in bridge.last:
+                        # the world waits; the status goes on (a new controller starts from it)
+                        wire.send(ch.status, bridge.last[ch.status])
+                        st["repeats"] += 1
+                        st["next_repeat"] = now + 0.02
+                else:
+                    acked = now >= due
                 if acked and st["logged"] >= k - config.flow_window_ticks:
                     break
                 if stop.requested or st["stop"]:
                     break
                 if st["present"] and now > deadline:
-                    st["present"] = False
+                    st["present"], st["absent_t"] = False, t
                     events.append(dict(t=t, event="controller_silent",
                                        reason=f"no answer in {config.ack_timeout_s:g} s: the driver goes on alone, "
                                               "holding the last command"))
@@ -315,6 +333,7 @@ def controller_process(s, url: str, config: SoakConfig, resume_path=None, out=sy
     incoming = [ch.status, ch.ft] + ([ch.truth] if controller.truth_channel else [])
     wire = UdpmSocket(url, channels={*incoming, TICK, CONTROL})
     bridge = Bridge(bus, wire, outgoing=(ch.command, ch.telemetry), incoming=incoming)
+    wire.send(ACK, _encode(dict(k=-1, pid=os.getpid(), hello=True)))  # here (a waiting driver goes on)
     first = dict(t=None)
     last_k = -1
     reason = None
@@ -563,6 +582,7 @@ def _spawn(role, scenario_path, overrides, minutes, url, out_dir, config, resume
     cmd = [sys.executable, "-m", "rcm_drake.cli", "soak-process", role, str(scenario_path), "--lcm", url,
            "--minutes", repr(minutes), "--ack-timeout", repr(config.ack_timeout_s),
            "--outage-realtime-rate", repr(config.outage_realtime_rate),
+           *(["--outage-s", repr(config.outage_s)] if config.outage_s is not None else []),
            "--flow-window", str(config.flow_window_ticks)]
     for o in overrides:
         cmd += ["--set", o]
@@ -777,9 +797,13 @@ def _message_record(s, last_tick, incarnations, wire) -> dict:
             (ch.telemetry, "controller", c_links, c_wire_sent, None, {}, {})):
         st = links.get(name)
         delivered = sent_wire.get(name, 0)
+        repeats = last_tick.get("status_repeats", 0) if name == ch.status else 0
+        delivered -= repeats
         rec = dict(sender=sender, sent=st["sent"] if st else delivered, dropped=st["dropped"] if st else 0,
-                   delivered=delivered, received={"recorder": wire.received.get(name, 0)},
+                   delivered=delivered, received={"recorder": wire.received.get(name, 0) - repeats},
                    wire_gaps={"recorder": wire.gaps.get(name, 0)})
+        if repeats:
+            rec["repeated_while_waiting"] = repeats  # the last status again while the world waited
         if receiver:
             rec["received"][receiver] = rx.get(name, 0)
             rec["wire_gaps"][receiver] = gaps.get(name, 0)
@@ -791,6 +815,35 @@ def _message_record(s, last_tick, incarnations, wire) -> dict:
                          "datagrams put on the wire, received, wire_gaps = datagrams missing from a sender's "
                          "sequence); a controller's counts are summed over its restarts, and what was on the "
                          "wire while no controller ran is not received by one")
+    return out
+
+
+def soak_targets(record: dict) -> dict:
+    """The soak's targets from a soak.json record: ``rcm_error_vs_first_minute`` (the
+    largest |max_i / max_1 - 1| over the full minutes after the first),
+    ``rss_growth_after_minute_5`` (per process, the last full minute's VmRSS over
+    minute 5's, less 1; None before six minutes), ``lost_beyond_fault_model`` (per
+    channel, delivered messages the recorder or the receiver did not get, outside
+    a controller's restarts, plus wire gaps)."""
+    full = [m for m in record["per_minute"] if m["samples"] >= 60.0 / 0.005 - 1]
+    out = dict(full_minutes=len(full))
+    if len(full) >= 2:
+        first = full[0]["rcm_error_mm_max"]
+        out["rcm_error_vs_first_minute"] = max(abs(m["rcm_error_mm_max"] / first - 1) for m in full[1:])
+    if len(full) >= 6:
+        m5, last = full[4]["rss_mb"], full[-1]["rss_mb"]
+        out["rss_growth_after_minute_5"] = {k: last[k] / m5[k] - 1 for k in m5 if m5[k] and last.get(k)}
+    lost = {}
+    for name, c in record["messages"].items():
+        if not isinstance(c, dict):
+            continue
+        n = sum(c["wire_gaps"].values()) + max(0, c["delivered"] - c["received"]["recorder"])
+        for who, got in c["received"].items():
+            # (a restarted controller misses what came while it was down: not counted)
+            if who != "recorder" and (who == "driver" or not record["restarts"]):
+                n += max(0, c["delivered"] - got)
+        lost[name] = n
+    out["lost_beyond_fault_model"] = lost
     return out
 
 
@@ -809,6 +862,7 @@ def _write_folder(s, rec, out_dir, config, reason, wall, log, wire, last_tick, i
         log_piece_mb=config.log_piece_mb, restarts=restarts,
         max_command_step_rad=rec.max_step_rad, driver_events=last_tick.get("events", []),
         exit_codes={role: p.returncode for role, p in procs.items()})
+    record["targets"] = soak_targets(record)
     (out_dir / "soak.json").write_text(json.dumps(record, indent=1, default=float))
     (out_dir / "scenario.yaml").write_text(dump_scenario(s))
     if signals:

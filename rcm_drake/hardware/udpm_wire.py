@@ -150,6 +150,7 @@ class Bridge:
         self.lcm, self.wire = lcm, wire
         self.incoming = set(incoming)
         self._out = []
+        self.last = {}  # channel -> the last message sent
         for channel in outgoing:
             lcm.Subscribe(channel, lambda data, ch=channel: self._out.append((ch, bytes(data))))
 
@@ -162,6 +163,7 @@ class Bridge:
         out, self._out = self._out, []
         for channel, data in out:
             self.wire.send(channel, data)
+            self.last[channel] = data
         return len(out)
 
     def deliver(self, messages) -> list:
