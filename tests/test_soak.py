@@ -18,10 +18,11 @@ import pytest
 
 from rcm_drake.analysis.metrics import rcm_error_m
 from rcm_drake.core.checks import ScenarioError
-from rcm_drake.hardware.soak import RECOVERY_MM, SoakConfig, run_soak
+from rcm_drake.hardware.soak import RECOVERY_MM, SoakConfig, _shaft_points, run_soak, shaft_eta
 from rcm_drake.hardware.udpm_wire import RotatingLogWriter, UdpmSocket, free_port, loopback_url
 from rcm_drake.lcm.log import read_log
-from rcm_drake.scenario import DIAGRAMS_DIR
+from rcm_drake.plant.station import RcmStation
+from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario, station_config
 
 SOAK = DIAGRAMS_DIR / "soak_iiwa.yaml"  # 5 % drops and 1 period of latency per channel
 #: The restart on a fault-free bus: there the steady RCM error (about 0.33 mm peak) is
@@ -261,3 +262,18 @@ def test_sigterm_of_the_driver_then_two_sigints_of_the_soak(tmp_path):
         assert _log_counts(out2)["IIWA_STATUS"] > 500
     finally:
         _kill(proc, pids)
+
+
+def test_a_restart_takes_eta_from_the_measured_shaft():
+    s = load_scenario(BREATHING)
+    station = RcmStation(station_config(s))
+    x_ee, x_ins = _shaft_points(station)(station.q0)
+    for eta in (0.2, 0.25, 0.4):  # a point on the shaft, or off it by 2 mm sideways
+        side = np.cross(x_ins - x_ee, [0.0, 0.0, 1.0])
+        p = x_ee + eta * (x_ins - x_ee) + 2e-3 * side / np.linalg.norm(side)
+        assert shaft_eta(station, station.q0, p, s.ik) == pytest.approx(eta, abs=1e-9)
+    q = station.q0.copy()
+    q[0] += 0.05  # another measured pose: another shaft, another eta for the same point
+    p = x_ee + 0.25 * (x_ins - x_ee)
+    assert abs(shaft_eta(station, q, p, s.ik) - 0.25) > 1e-4
+    assert shaft_eta(station, station.q0, x_ee, s.ik) == s.ik.eta_min  # clamped

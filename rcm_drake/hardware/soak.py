@@ -65,8 +65,8 @@ from rcm_drake.sim.identification import servo_model_for
 from rcm_drake.sim.provenance import controller_inputs_record
 from rcm_drake.sim.signals import assemble_signals
 
-__all__ = ["SoakConfig", "validate_soak_config", "soak_scenario", "run_soak", "soak_targets", "driver_process",
-           "controller_process", "TICK", "ACK", "LOGGED", "CONTROL", "RECOVERY_MM"]
+__all__ = ["SoakConfig", "validate_soak_config", "soak_scenario", "run_soak", "soak_targets", "shaft_eta",
+           "driver_process", "controller_process", "TICK", "ACK", "LOGGED", "CONTROL", "RECOVERY_MM"]
 
 #: The soak's own channels (JSON payloads): the driver's tick, the controller's
 #: answer, the recorder's flow control, the recorder's orders.
