@@ -94,6 +94,7 @@ def test_soak_json_agrees_with_signals_log_and_counters(restart_run):
     assert minute["rcm_error_mm_max"] >= record["restarts"][0]["rcm_error_mm_max_outage"]
     assert minute["port_force_N_max"] >= np.linalg.norm(sig["f_port_W"], axis=1).max() - 1e-9
     assert minute["samples"] == 3001
+    assert 0 < minute["rcm_error_mm_rms"] < minute["rcm_error_mm_max"]
     assert all(v > 50 for v in minute["rss_mb"].values())
     msgs = record["messages"]
     _messages_balance(out, msgs, restarts=1)

@@ -467,13 +467,15 @@ class _Recorder:
         r = v["x_trocar_W"] - x_ee
         err_mm = 1e3 * float(np.linalg.norm(r - np.dot(r, d) * d))
         force = float(np.linalg.norm(v["f_port_W"]))
-        minute = int(t // 60.0)
+        # (the run's last tick, at duration_s, belongs to the last minute)
+        minute = min(int(t // 60.0), max(0, math.ceil(self.s.duration_s / 60.0 - 1e-9) - 1))
         if self._minute is None or minute != self._minute["minute"] - 1:
             self._close_minute()
-            self._minute = dict(minute=minute + 1, t_start_s=t, rcm_error_mm_max=0.0, port_force_N_max=0.0,
-                                samples=0)
+            self._minute = dict(minute=minute + 1, t_start_s=t, rcm_error_mm_max=0.0, rcm_error_mm_rms=0.0,
+                                port_force_N_max=0.0, samples=0)
         m = self._minute
         m["rcm_error_mm_max"] = max(m["rcm_error_mm_max"], err_mm)
+        m["rcm_error_mm_rms"] += err_mm * err_mm  # (a sum of squares until the minute closes)
         m["port_force_N_max"] = max(m["port_force_N_max"], force)
         m["samples"] += 1
         m["t_end_s"] = t
@@ -486,6 +488,7 @@ class _Recorder:
     def _close_minute(self, rss=None):
         if self._minute is not None:
             self._minute["rss_mb"] = dict(rss or self.rss)
+            self._minute["rcm_error_mm_rms"] = math.sqrt(self._minute["rcm_error_mm_rms"] / self._minute["samples"])
             self.minutes.append(self._minute)
             self._minute = None
 
@@ -819,8 +822,9 @@ def _message_record(s, last_tick, incarnations, wire) -> dict:
 
 
 def soak_targets(record: dict) -> dict:
-    """The soak's targets from a soak.json record: ``rcm_error_vs_first_minute`` (the
-    largest |max_i / max_1 - 1| over the full minutes after the first),
+    """The soak's targets from a soak.json record: ``rcm_error_mm_max_vs_first_minute``
+    and ``rcm_error_mm_rms_vs_first_minute`` (the largest |x_i / x_1 - 1| over the full
+    minutes after the first),
     ``rss_growth_after_minute_5`` (per process, the last full minute's VmRSS over
     minute 5's, less 1; None before six minutes), ``lost_beyond_fault_model`` (per
     channel, delivered messages the recorder or the receiver did not get, outside
@@ -828,8 +832,9 @@ def soak_targets(record: dict) -> dict:
     full = [m for m in record["per_minute"] if m["samples"] >= 60.0 / 0.005 - 1]
     out = dict(full_minutes=len(full))
     if len(full) >= 2:
-        first = full[0]["rcm_error_mm_max"]
-        out["rcm_error_vs_first_minute"] = max(abs(m["rcm_error_mm_max"] / first - 1) for m in full[1:])
+        for key in ("rcm_error_mm_max", "rcm_error_mm_rms"):
+            first = full[0][key]
+            out[f"{key}_vs_first_minute"] = max(abs(m[key] / first - 1) for m in full[1:])
     if len(full) >= 6:
         m5, last = full[4]["rss_mb"], full[-1]["rss_mb"]
         out["rss_growth_after_minute_5"] = {k: last[k] / m5[k] - 1 for k in m5 if m5[k] and last.get(k)}
