@@ -6,7 +6,8 @@ from rcm_drake import cli
 
 COMMANDS = {"run": "run", "resolve": "run", "list": "run", "bench": "bench", "sweep": "sweep",
             "screenshot": "screenshot", "sim-driver": "lcm", "control": "lcm",
-            "from-log": "lcm", "identify": "lcm", "franka-sim": "franka"}
+            "from-log": "lcm", "identify": "lcm", "franka-sim": "franka", "soak": "soak",
+            "soak-process": "soak"}
 
 
 def subparsers(parser):

@@ -8,7 +8,8 @@ parsers and help texts and calling the library:
 - :mod:`~rcm_drake.cli.lcm`: ``sim-driver``, ``control``, ``from-log``, ``identify``
   and ``run --via-lcm`` (docs/lcm.md);
 - :mod:`~rcm_drake.cli.franka`: ``franka-sim``, ``control --franka`` and
-  ``run --via-franka-sim`` (docs/franka.md).
+  ``run --via-franka-sim`` (docs/franka.md);
+- :mod:`~rcm_drake.cli.soak`: ``soak`` (docs/soak.md).
 
 Every command returns its exit status; a :class:`ScenarioError` (bad input) becomes
 one line on stderr and exit status 2.
@@ -16,7 +17,7 @@ one line on stderr and exit status 2.
 import argparse
 import sys
 
-from rcm_drake.cli import bench, franka, lcm, run, screenshot, sweep
+from rcm_drake.cli import bench, franka, lcm, run, screenshot, soak, sweep
 from rcm_drake.core.checks import ScenarioError
 
 __all__ = ["make_parser", "main"]
@@ -33,6 +34,7 @@ def make_parser() -> argparse.ArgumentParser:
     sweep.add_parsers(sub)
     lcm.add_parsers(sub)
     franka.add_parsers(sub)
+    soak.add_parsers(sub)
     return parser
 
 
