@@ -44,9 +44,11 @@ __all__ = ["franka_missing", "free_loopback_host", "FrankaSim", "SimRecordFtSour
            "SIM_START_TIMEOUT_S"]
 
 #: How long the simulator process may take to serve (imports, the station, MuJoCo).
-SIM_START_TIMEOUT_S = 60.0
-#: The simulator process's niceness increment (see FrankaSim).
-SIM_NICE = 10
+SIM_START_TIMEOUT_S = 180.0
+#: The simulator process's niceness increment (see FrankaSim): 0. A niced simulator
+#: starves beside other full-load processes (a test suite on every core) and then
+#: cannot even start; its slowness never breaks the loop, its starvation does.
+SIM_NICE = 0
 #: libfranka's port (fixed).
 FRANKA_PORT = 1337
 
@@ -106,10 +108,9 @@ class FrankaSim:
             [sys.executable, "-m", "rcm_drake.cli", "franka-sim", str(scenario_file),
              "--host", self.host, "--record", self.record.name, "--realtime", str(realtime)],
             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-            # The simulator yields the CPU to the controller (whose per-tick time is
-            # measured): libfranka's clock is the simulator's message counter, so a
-            # slower simulator only lengthens the run (on a robot it is other hardware).
-            preexec_fn=lambda: os.nice(SIM_NICE))
+            # libfranka's clock is the simulator's message counter, so a slower
+            # simulator only lengthens the run (on a robot it is other hardware).
+            preexec_fn=(lambda: os.nice(SIM_NICE)) if SIM_NICE else None)
 
     def wait_ready(self, timeout_s: float = SIM_START_TIMEOUT_S) -> None:
         t_end = time.monotonic() + timeout_s
@@ -119,8 +120,10 @@ class FrankaSim:
                 return
             if status == SimRecord.FAILED or self.process.poll() is not None:
                 err = self.process.communicate(timeout=5)[1] if self.process.poll() is not None else ""
+                self.terminate()
                 raise RuntimeError(f"franky-sim did not start: {err.strip()[-800:]}")
             time.sleep(0.05)
+        self.terminate()  # never leave a server behind
         raise RuntimeError(f"franky-sim did not serve at {self.host}:{FRANKA_PORT} within {timeout_s:g} s")
 
     def terminate(self) -> int | None:
