@@ -86,18 +86,18 @@ def _lcm(*extra):
 
 
 def _subscribers(controller) -> set:
-    """The names of the controller diagram's LCM subscriber systems."""
-    from pydrake.systems.lcm import LcmSubscriberSystem
-
-    return {system.get_name() for system in controller.diagram.GetSystems()
-            if isinstance(system, LcmSubscriberSystem)}
+    """The LCM channels read on the controller's bus, by role (without the command
+    channel, which a simulated driver on the same bus reads)."""
+    ch = controller.scenario.lcm.channels
+    roles = {ch.status: "status", ch.ft: "ft", ch.truth: "truth"}
+    return {roles.get(c, c) for c in controller.bus.subscribed_channels - {ch.command}}
 
 
 def test_over_lcm_measured_reads_no_truth_channel(capsys):
     s = _lcm()
     controller = LcmController(s, DrakeLcm("memq://"))
     assert controller.truth_channel is None
-    assert _subscribers(controller) == {"status_subscriber", "ft_subscriber"}
+    assert _subscribers(controller) == {"status", "ft"}
     assert "warning" not in capsys.readouterr().err
 
 
@@ -110,7 +110,7 @@ def test_over_lcm_ideal_reads_the_truth_channel_with_one_warning_line(capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "warning" in err[0] and "RCM_SIM_TRUTH" in err[0] and "ideal" in err[0]
     assert controller.truth_channel == "RCM_SIM_TRUTH"
-    assert _subscribers(controller) == {"status_subscriber", "ft_subscriber", "truth_subscriber"}
+    assert _subscribers(controller) == {"status", "ft", "truth"}
     code = run_control_loop(controller, bus, duration_s=0.05, wait_s=0.001, on_wait=driver.step,
                             out=open("/dev/null", "w"))
     assert code == 0 and controller.started  # with the simulated driver's truth: it runs
@@ -147,7 +147,7 @@ def test_cli_control_in_ideal_without_truth_exits_2_with_one_line(monkeypatch, c
     s = _lcm("controller_inputs.mode=ideal")
     bus = DrakeLcm("memq://")
     driver = _driver_without_truth(s, bus)
-    monkeypatch.setattr(cli_lcm, "_bus", lambda url: bus)
+    monkeypatch.setattr(cli_lcm, "_bus", lambda url, allow_network=False: bus)
     monkeypatch.setattr(cli_lcm, "run_control_loop", lambda controller, bus, duration_s=None: run_control_loop(
         controller, bus, duration_s=duration_s, wait_s=0.001, on_wait=driver.step, out=open("/dev/null", "w")))
     capsys.readouterr()

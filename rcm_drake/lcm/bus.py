@@ -154,6 +154,11 @@ class Bus:
     def subscribe(self, channel: str, handler) -> None:
         self._handlers.setdefault(channel, []).append(handler)
 
+    @property
+    def subscribed_channels(self) -> set:
+        """The channels with a handler (:meth:`subscribe`)."""
+        return set(self._handlers)
+
     def subscribe_all(self, handler) -> None:
         self._all.append(handler)
 

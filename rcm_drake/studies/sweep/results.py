@@ -21,7 +21,10 @@ __all__ = ["WALL_TIME_FIELDS", "flatten_metrics", "write_results_csv", "value_of
            "fmt", "replicates", "boundary_rows", "write_summary"]
 
 #: Fields that measure the machine, not the run: left out when comparing runs.
-WALL_TIME_FIELDS = ("wall_s", "real_time_factor", "run_wall_s")
+#: The columns that are wall-clock measurements (they differ between two runs of the
+#: same sweep): the run's wall time and the controller's per-tick cost.
+WALL_TIME_FIELDS = ("wall_s", "real_time_factor", "run_wall_s") + tuple(
+    f"control_tick_us.{k}" for k in ("p50", "p99", "max", "mean", "over_budget"))
 
 
 def flatten_metrics(metrics: dict, prefix: str = "") -> dict:
