@@ -29,7 +29,7 @@ from pydrake.multibody.tree import JacobianWrtVariable, RotationalInertia
 from rcm_drake.core.checks import bad, integer, one_of, positive
 
 __all__ = ["INERTIA_SOURCES", "InertiaExcitationConfig", "validate_inertia_excitation_config",
-           "wrist_excitation", "savitzky_golay", "sensor_kinematics", "inertia_regressor",
+           "wrist_excitation", "savitzky_golay_coefficients", "savitzky_golay", "sensor_kinematics", "inertia_regressor",
            "InertiaEstimate", "fit_rotational_inertia", "steiner"]
 
 #: ``payload.inertia.source``: identified (the wrist excitation) | model (the simulated
@@ -95,6 +95,14 @@ def wrist_excitation(c: InertiaExcitationConfig, n: int, period: float):
     return t, p, pdot
 
 
+def savitzky_golay_coefficients(window: int, deriv: int, h: float, order: int = 3) -> np.ndarray:
+    """The ``window`` (odd) weights of :func:`savitzky_golay`: the ``deriv``-th
+    derivative at the centre of the least-squares polynomial of ``order``."""
+    half = (int(window) | 1) // 2
+    V = np.vander(np.arange(-half, half + 1, dtype=float), order + 1, increasing=True)
+    return np.linalg.pinv(V)[deriv] * math.factorial(deriv) / h**deriv
+
+
 def savitzky_golay(x, window: int, deriv: int, h: float, order: int = 3) -> np.ndarray:
     """The ``deriv``-th derivative of the samples ``x`` (K x ...) along axis 0 by a
     Savitzky-Golay filter: a least-squares polynomial of ``order`` over ``window``
@@ -102,9 +110,7 @@ def savitzky_golay(x, window: int, deriv: int, h: float, order: int = 3) -> np.n
     NaN (not extrapolated)."""
     window = int(window) | 1
     half = window // 2
-    z = np.arange(-half, half + 1, dtype=float)
-    V = np.vander(z, order + 1, increasing=True)  # window x (order + 1)
-    coeffs = np.linalg.pinv(V)[deriv] * math.factorial(deriv) / h**deriv
+    coeffs = savitzky_golay_coefficients(window, deriv, h, order)
     x = np.asarray(x, float)
     out = np.full(x.shape, np.nan)
     K = x.shape[0]

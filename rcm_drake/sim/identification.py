@@ -32,6 +32,7 @@ from rcm_drake.sensing.inertia_identification import (
     InertiaEstimate,
     fit_rotational_inertia,
     savitzky_golay,
+    savitzky_golay_coefficients,
     sensor_kinematics,
     wrist_excitation,
 )
@@ -138,8 +139,7 @@ def identify_inertia(payload: PayloadConfig, sensor: SensorConfig, inputs: Contr
                                               q[keep], v[keep], vdot[keep])
     g_S = np.einsum("kji,j->ki", R_WS, np.array([0.0, 0.0, -9.81]))
     # one smoothed sample's noise: the reading's, reduced by the smoothing's gain
-    window_gain = math.sqrt(float(np.sum(np.linalg.pinv(np.vander(np.arange(window) - window // 2, 4,
-                                                                    increasing=True))[0] ** 2)))
+    window_gain = math.sqrt(float(np.sum(savitzky_golay_coefficients(window, 0, period) ** 2)))
     sigma = np.maximum(reading_noise_std(sensor)[:3] * window_gain, 1e-6)
     est = fit_rotational_inertia(omega, alpha, a, g_S, tau[keep], static.mass_kg, static.com_S, sigma)
     if not est.physically_valid:
