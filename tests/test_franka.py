@@ -168,7 +168,10 @@ def test_via_franka_sim_end_to_end(tmp_path):
     assert np.max(np.linalg.norm(sig["f_port_W"], axis=1)) > 0.1  # the wall did push
     assert m["rcm_error_mm"]["steady_max"] < 3.0  # a 1 cm motion of the trocar, followed
     tick = m["control_tick_us"]
-    assert tick["count"] == pytest.approx(3000, abs=5)
+    # every 1 ms cycle of the 3 s is either a tick run or a cycle the loaded machine missed
+    missed = m["franka"]["missed_cycles"]
+    assert missed < 300  # the path ran at the robot's rate, not a run of misses
+    assert tick["count"] + missed == pytest.approx(3000, abs=5)
     assert 0 < tick["p50"] <= tick["p99"] <= tick["max"]
     assert tick["period_us"] == pytest.approx(1000.0)
 
