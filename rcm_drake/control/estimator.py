@@ -24,7 +24,7 @@ from rcm_drake.plant import names
 
 __all__ = ["EstimatorConfig", "validate_estimator_config", "RcmForceEstimator", "ESTIMATE_PARTS",
            "ESTIMATE_LAYOUT", "ESTIMATE_SIZE", "payload_body_indices", "robot_velocity_columns",
-           "tip_force_noise_covariance"]
+           "tip_force_noise_covariance", "held_estimate"]
 
 #: The estimate, part by part: output port name -> size. Each part is an output
 #: port and a discrete-state group (its last finite value).
@@ -310,19 +310,18 @@ class RcmForceEstimator(LeafSystem):
     # -- the computation -----------------------------------------------------
     # Written on tuples of Python floats: for 3-vectors this is several times
     # faster than numpy (whose per-call overhead dominates at this size).
-    def _posed_plant_context(self, context, x, vdot):
-        """(plant context, v): the block's plant context of ``context`` posed at the
-        robot state ``x`` (the state the sampled step started from when
-        sampled_inputs_time_step > 0), and the robot's velocity there."""
+    def _pose(self, pc, x, vdot):
+        """``v``: the plant context ``pc`` posed at the robot state ``x`` (the state the
+        sampled step started from when sampled_inputs_time_step > 0); returns the
+        robot's velocity there."""
         if self._h > 0.0:
             nq, h = self._nq, self._h
             xl = x.tolist()
             v = xl[nq:]
             x = np.array([qi - h * vi for qi, vi in zip(xl[:nq], v)]
                          + [vi - h * ai for vi, ai in zip(v, vdot.tolist())])
-        pc = plant_context(self._plant_context, context)
         self._plant.SetPositionsAndVelocities(pc, self._robot, x)
-        return pc, x[self._nq:]
+        return x[self._nq:]
 
     def _compensate(self, plant_context, v, vdot, r):
         """Newton-Euler of the payload in S (see the class docstring).
@@ -416,19 +415,25 @@ class RcmForceEstimator(LeafSystem):
             M[:, j] = self.estimate_at_rest(q, r, eta)["f_ins_case2_W"] - base
         return M
 
-    def _estimate(self, context):
+    def estimate_values(self, pc, r, x, vdot, eta):
         """The estimate (list of _N floats, the parts of ESTIMATE_PARTS in order)
-        from the current inputs; None when an input or the result is non-finite."""
-        r = self.ft_wrench_input.Eval(context).tolist()
-        x = self.robot_state_input.Eval(context)
-        vdot = self.robot_acceleration_input.Eval(context)
-        (eta,) = self.eta_input.Eval(context).tolist()
+        from the inputs as values (``r`` the raw reading, a list of 6 floats; ``x``,
+        ``vdot`` arrays; ``eta`` a float), with ``pc`` a plant context of the block's
+        plant that it poses; None when an input or the result is non-finite."""
         if not (all_finite(r) and all_finite(x.tolist()) and all_finite(vdot.tolist()) and isfinite(eta)):
             return None
         if self._has_tare:
             r = [ri - ti for ri, ti in zip(r, self._tare_list)]
-        plant_context, v = self._posed_plant_context(context, x, vdot)
-        return self._estimate_from(plant_context, v, vdot, r, eta)
+        v = self._pose(pc, x, vdot)
+        return self._estimate_from(pc, v, vdot, r, eta)
+
+    def _estimate(self, context):
+        """:meth:`estimate_values` of the current inputs, on the block's plant context."""
+        (eta,) = self.eta_input.Eval(context).tolist()
+        return self.estimate_values(plant_context(self._plant_context, context),
+                                    self.ft_wrench_input.Eval(context).tolist(),
+                                    self.robot_state_input.Eval(context),
+                                    self.robot_acceleration_input.Eval(context), eta)
 
     def _estimate_from(self, plant_context, v, vdot, r, eta):
         f, m, R_WS, p_WS = self._compensate(plant_context, v, vdot, r)
@@ -467,11 +472,9 @@ class RcmForceEstimator(LeafSystem):
             held = []
             for group in self._held_groups:
                 held += context.get_discrete_state(group).value().tolist()
-            held.append(1.0)
-            output.SetFromVector(held)
+            output.SetFromVector(held_estimate(None, held))
         else:
-            estimate.append(0.0)
-            output.SetFromVector(estimate)
+            output.SetFromVector(held_estimate(estimate, None))
 
     def _update(self, context, discrete_state):
         estimate = self.estimate_output.Eval(context)
@@ -490,6 +493,15 @@ def tip_force_noise_covariance(estimator: RcmForceEstimator, q, eta, reading_std
     M = estimator.tip_force_sensitivity(q, eta)
     std = np.asarray(reading_std_S, dtype=float).reshape(6)
     return (M * std ** 2) @ M.T
+
+
+def held_estimate(estimate, held) -> list:
+    """The ``estimate`` output (:data:`ESTIMATE_LAYOUT`): ``estimate`` (the parts, a
+    list) with ``estimate_held`` 0, or, when it is None, the last finite parts
+    ``held`` with ``estimate_held`` 1."""
+    if estimate is None:
+        return held + [1.0]
+    return estimate + [0.0]
 
 
 def _part_slices() -> dict:

@@ -25,7 +25,7 @@ from rcm_drake.core.tick_timing import controller_callback
 from rcm_drake.plant import names
 from rcm_drake.plant.station import InstrumentConfig
 
-__all__ = ["IKConfig", "validate_ik_config", "AugmentedJacobianIK"]
+__all__ = ["IKConfig", "validate_ik_config", "AugmentedJacobianIK", "store_ik_step"]
 
 _ZERO3 = [0.0, 0.0, 0.0]
 #: Task velocities above this (m/s) are treated like non-finite input (they could
@@ -288,32 +288,21 @@ class AugmentedJacobianIK(LeafSystem):
         self._plant.SetPositions(pc, self._robot, context.get_discrete_state(self.command_state).value()[: self._n])
         return pc
 
-    def _update(self, context, discrete_state):
+    def step(self, pc, q, eta, hold: bool, p_WIns_desired, v_WIns_desired, v_WRcm_cmd):
+        """One update from the command ``q`` (list of n floats), ``eta`` and the inputs
+        (lists of floats; the task inputs are not read while ``hold``), with ``pc`` a
+        plant context of the block's plant posed at ``q``. Returns ``(command [q;
+        qdot] (list of 2n), eta, etadot, sigma_min, held)``; sigma_min is None when
+        held (the stored one is kept)."""
         n = self._n
-        q = context.get_discrete_state(self.command_state).value()[:n].tolist()
-        eta = context.get_discrete_state(self.eta_state).value()[0]
         sol = None
-        # The hold order first: while it holds, the task inputs are not needed.
-        hold = self.hold_input.HasValue(context) and not (
-            self.hold_input.Eval(context)[0] < 0.5)  # NaN holds too
         if not hold:
-            p_WIns_desired = self.x_ins_desired_input.Eval(context).tolist()
-            v_WRcm_cmd = self.v_rcm_cmd_input.Eval(context).tolist()
-            v_WIns_desired = (
-                self.v_ins_desired_input.Eval(context).tolist()
-                if self.v_ins_desired_input.HasValue(context)
-                else _ZERO3
-            )
             if all_finite(p_WIns_desired) and all_finite(v_WRcm_cmd) and all_finite(v_WIns_desired):
-                sol, smin, _, _ = self._solve_floats(self._plant_context_at_q_cmd(context), eta, p_WIns_desired,
-                                                     v_WIns_desired, v_WRcm_cmd)
+                sol, smin, _, _ = self._solve_floats(pc, eta, p_WIns_desired, v_WIns_desired, v_WRcm_cmd)
                 if sol is not None and not all_finite(sol):
                     sol = None  # e.g. an overflow in the solve
         if sol is None:  # hold the command: same q and eta, zero velocity; say so
-            discrete_state.set_value(self.command_state, np.array(q + self._zero_rates))
-            discrete_state.get_mutable_value(self.etadot_state)[0] = 0.0
-            discrete_state.get_mutable_value(self.held_state)[0] = 1.0
-            return
+            return q + self._zero_rates, eta, 0.0, None, 1.0
         # Joint velocity limits: uniform scaling keeps the task direction.
         ratio = max(map(mul, map(abs, sol[:n]), self._inv_vmax_list))
         if ratio > 1.0:
@@ -332,21 +321,50 @@ class AugmentedJacobianIK(LeafSystem):
             eta_next, etadot = self._eta_min, 0.0
         elif eta_next > self._eta_max:
             eta_next, etadot = self._eta_max, 0.0
-        discrete_state.set_value(self.command_state, np.array(q_next + qdot))
-        discrete_state.get_mutable_value(self.eta_state)[0] = eta_next
-        discrete_state.get_mutable_value(self.etadot_state)[0] = etadot
-        discrete_state.get_mutable_value(self.sigma_min_state)[0] = smin
-        discrete_state.get_mutable_value(self.held_state)[0] = 0.0
+        return q_next + qdot, eta_next, etadot, smin, 0.0
+
+    def fk_values(self, pc, eta) -> list:
+        """``[x_ins_W; x_rcm_W]`` (list of 6) at ``pc``'s q and ``eta``, eq. (1):
+        x_rcm = x_ee + eta (x_ins - x_ee)."""
+        p_WEe, p_WIns = self._fk(pc)
+        return list(p_WIns) + [e + eta * (i - e) for e, i in zip(p_WEe, p_WIns)]
+
+    def _update(self, context, discrete_state):
+        q = context.get_discrete_state(self.command_state).value()[:self._n].tolist()
+        eta = context.get_discrete_state(self.eta_state).value()[0]
+        # The hold order first: while it holds, the task inputs are not needed.
+        hold = self.hold_input.HasValue(context) and not (
+            self.hold_input.Eval(context)[0] < 0.5)  # NaN holds too
+        if hold:
+            result = self.step(None, q, eta, True, None, None, None)
+        else:
+            result = self.step(
+                self._plant_context_at_q_cmd(context), q, eta, False,
+                self.x_ins_desired_input.Eval(context).tolist(),
+                self.v_ins_desired_input.Eval(context).tolist()
+                if self.v_ins_desired_input.HasValue(context) else _ZERO3,
+                self.v_rcm_cmd_input.Eval(context).tolist())
+        store_ik_step(self, discrete_state, result)
 
     def _calc_fk(self, context, value):
-        p_WEe, p_WIns = self._fk(self._plant_context_at_q_cmd(context))
         eta = context.get_discrete_state(self.eta_state).value()[0]
-        # eq. (1): x_rcm = x_ee + eta (x_ins - x_ee)
-        p_WRcm = [e + eta * (i - e) for e, i in zip(p_WEe, p_WIns)]
-        value.set_value(np.array(list(p_WIns) + p_WRcm))
+        value.set_value(np.array(self.fk_values(self._plant_context_at_q_cmd(context), eta)))
 
     def _calc_x_ins(self, context, output):
         output.SetFromVector(self._fk_cache.Eval(context)[:3])
 
     def _calc_x_rcm(self, context, output):
         output.SetFromVector(self._fk_cache.Eval(context)[3:])
+
+
+def store_ik_step(groups, discrete_state, result) -> None:
+    """Write an :meth:`AugmentedJacobianIK.step` result into ``discrete_state``, at the
+    state groups ``groups.command_state``, ``eta_state``, ``etadot_state``,
+    ``sigma_min_state`` and ``held_state`` (the IK's own, or a fused controller's)."""
+    command, eta, etadot, smin, held = result
+    discrete_state.set_value(groups.command_state, np.array(command))
+    discrete_state.get_mutable_value(groups.eta_state)[0] = eta
+    discrete_state.get_mutable_value(groups.etadot_state)[0] = etadot
+    if smin is not None:
+        discrete_state.get_mutable_value(groups.sigma_min_state)[0] = smin
+    discrete_state.get_mutable_value(groups.held_state)[0] = held

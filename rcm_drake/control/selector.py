@@ -37,11 +37,14 @@ from rcm_drake.core.tick_timing import controller_callback
 __all__ = ["SelectorConfig", "validate_selector_config", "GammaCaseSelector", "SELECTION_LAYOUT",
            "log_sinhc", "tip_force_llr", "cusum_threshold", "cusum_step", "tip_test_step",
            "tip_test_parameters", "gamma_rule", "gamma_informative_force", "lateral_std",
-           "TIP_FORCE_SNR"]
+           "TIP_FORCE_SNR", "SELECTION_STORED"]
 
 #: Layout of the ``selection`` output.
 SELECTION_LAYOUT = {"f_rcm_hat_W": 3, "case": 1, "switch_since": 1, "gamma_case": 1,
                     "tip_force_present": 1, "onset_cusum": 1, "release_cusum": 1}
+#: Where the stored state (vote, switch_since, tip_force_present, onset_cusum,
+#: release_cusum) is in ``selection``: what the update stores.
+SELECTION_STORED = (5, 4, 6, 7, 8)
 
 #: The test's alternative is at least this many standard deviations of the tip-force
 #: estimate's noise (its largest direction): below about 2 a force in an unknown
@@ -305,8 +308,8 @@ class GammaCaseSelector(LeafSystem):
         self.onset_cusum_state = int(self.DeclareDiscreteState(BasicVector([0.0])))
         self.release_cusum_state = int(self.DeclareDiscreteState(BasicVector([0.0])))
         # state group -> its value's index in ``selection`` (SELECTION_LAYOUT)
-        self._stored = [(self.case_state, 5), (self.switch_since_state, 4), (self.tip_force_state, 6),
-                        (self.onset_cusum_state, 7), (self.release_cusum_state, 8)]
+        self._stored = list(zip((self.case_state, self.switch_since_state, self.tip_force_state,
+                                 self.onset_cusum_state, self.release_cusum_state), SELECTION_STORED))
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, controller_callback(self._update))
 
         # The per-step computation is ONE output, ``selection`` (SELECTION_LAYOUT): the
@@ -349,42 +352,59 @@ class GammaCaseSelector(LeafSystem):
         """The test runs when configured and its input has a value (connected or fixed)."""
         return self._test and self.f_ins_case2_input.HasValue(context)
 
-    def _calc_selection(self, context, output):
-        xd = context.get_discrete_state()
-        vote = 2 if xd.get_value(self.case_state)[0] == 2.0 else 1
-        since = xd.get_value(self.switch_since_state)[0]
-        present = xd.get_value(self.tip_force_state)[0] == 1.0
-        S_on = xd.get_value(self.onset_cusum_state)[0]
-        S_off = xd.get_value(self.release_cusum_state)[0]
-        test = self._test_active(context)
+    def selection_values(self, stored, k: int, test: bool, lateral_force: float, gamma_hat: float,
+                         eta: float, f_rcm_case1_W, f_rcm_case2_W, f_ins_case2_W) -> list:
+        """The ``selection`` output (:data:`SELECTION_LAYOUT`, a list of 9 floats) at
+        sample ``k`` from the stored state ``stored`` = (vote, switch_since,
+        tip_force_present, onset_cusum, release_cusum) and the inputs as floats
+        (vectors as lists; ``f_ins_case2_W`` read only when ``test``, the sequential
+        test running)."""
+        vote_stored, since, present_stored, S_on, S_off = stored
+        vote = 2 if vote_stored == 2.0 else 1
+        present = present_stored == 1.0
         # The paper's criterion (with dwell).
-        (lat,) = self.lateral_force_input.Eval(context).tolist()
+        lat = lateral_force
         if not math.isfinite(lat) or (lat < self._min_lat and not test):
             wanted = vote  # no information: kept (gamma_hat and eta not needed)
         else:
-            (gamma,) = self.gamma_hat_input.Eval(context).tolist()
-            (eta,) = self.eta_input.Eval(context).tolist()
-            wanted = self.next_case(vote, gamma, eta, lat, abstain=test)
+            wanted = self.next_case(vote, gamma_hat, eta, lat, abstain=test)
         if wanted == vote:
             since = -1.0
         else:
-            k = float(sample_index(context.get_time(), self.period))
+            k = float(k)
             if since < 0.0 or since > k:
                 since = k  # a run of samples asking for the switch begins
             if k - since + 1.0 >= self._n_dwell:
                 vote, since = wanted, -1.0
         # The sequential test on the tip-force estimate.
         if test:
-            f = self.f_ins_case2_input.Eval(context).tolist()
+            f = f_ins_case2_W
             if all_finite(f):
                 present, S_on, S_off = tip_test_step(present, S_on, S_off, self.tip_llr(f),
                                                      self.threshold, self._clip)
         case = 2 if (vote == 2 or present) else 1
-        f = (self.f_rcm_case2_input if case == 2 else self.f_rcm_case1_input).Eval(context).tolist()
+        f = list(f_rcm_case2_W if case == 2 else f_rcm_case1_W)
         if not all_finite(f):
             f = [0.0, 0.0, 0.0]
         f += (float(case), since, float(vote), 1.0 if present else 0.0, S_on, S_off)
-        output.SetFromVector(f)
+        return f
+
+    def stored_state(self, context) -> tuple:
+        """(vote, switch_since, tip_force_present, onset_cusum, release_cusum): the
+        stored state of ``context``, in the order :meth:`selection_values` takes."""
+        xd = context.get_discrete_state()
+        return tuple(xd.get_value(group)[0] for group in (
+            self.case_state, self.switch_since_state, self.tip_force_state, self.onset_cusum_state,
+            self.release_cusum_state))
+
+    def _calc_selection(self, context, output):
+        test = self._test_active(context)
+        output.SetFromVector(self.selection_values(
+            self.stored_state(context), sample_index(context.get_time(), self.period), test,
+            self.lateral_force_input.Eval(context)[0], self.gamma_hat_input.Eval(context)[0],
+            self.eta_input.Eval(context)[0], self.f_rcm_case1_input.Eval(context).tolist(),
+            self.f_rcm_case2_input.Eval(context).tolist(),
+            self.f_ins_case2_input.Eval(context).tolist() if test else None))
 
     # -- callbacks ----------------------------------------------------------
     def _update(self, context, discrete_state):
