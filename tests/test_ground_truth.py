@@ -44,13 +44,16 @@ def test_no_ground_truth_reaches_the_controller_on_measured_inputs(name, overrid
     assert {"robot_state", "trocar_position_W", "port_force_W", "K_env_W"} <= read
 
 
-def test_the_checker_reports_ideal_inputs():
-    """A loop in ideal mode: the true state and accelerations reach the estimator."""
-    s = load_scenario(DIAGRAMS_DIR / "compare_sine.yaml", overrides=["controller_inputs.mode=ideal"])
+@pytest.mark.parametrize("fused, reader", [(True, "controller_blocks"), (False, "estimator")])
+def test_the_checker_reports_ideal_inputs(fused, reader):
+    """A loop in ideal mode: the true state and accelerations reach the estimator (the
+    fused blocks' system, or the estimator block's)."""
+    s = load_scenario(DIAGRAMS_DIR / "compare_sine.yaml", overrides=[
+        "controller_inputs.mode=ideal", f"controller_assembly.fused={str(fused).lower()}"])
     loop = build_closed_loop(s)
     assert ground_truth_reads(loop.diagram, loop.station) == [
-        "station.robot_acceleration -> rcm_controller/estimator.robot_acceleration",
-        "station.robot_state -> rcm_controller/estimator.robot_state"]
+        f"station.robot_acceleration -> rcm_controller/{reader}.robot_acceleration",
+        f"station.robot_state -> rcm_controller/{reader}.robot_state"]
 
 
 @pytest.mark.parametrize("port", ["trocar_position_W", "K_env_W", "plant_state"])

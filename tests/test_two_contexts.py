@@ -21,8 +21,8 @@ def _simulator(loop, seed, q_offset):
         q0 = station.q0 + np.eye(len(station.q0))[0] * q_offset
         plant = station.plant
         plant.SetPositions(plant.GetMyMutableContextFromRoot(context), station.handles.robot, q0)
-        ik = loop.blocks["ik"]
-        ik_context = ik.GetMyMutableContextFromRoot(context)
+        controller = loop.diagram.GetSubsystemByName("rcm_controller")
+        ik_context, ik = controller.ik_state(context)
         ik_context.SetDiscreteState(ik.command_state, np.concatenate([q0, np.zeros(len(q0))]))
     simulator = Simulator(loop.diagram, context)
     simulator.Initialize()

@@ -448,8 +448,8 @@ class LcmController:
             k = self._tick_of(msg.utime)
             self.context.SetTime(k * self.period)
             self.simulator.Initialize()
-            ik = self.controller.blocks["ik"]
-            ik.GetMyMutableContextFromRoot(self.context).SetDiscreteState(ik.eta_state, [float(self.resume["eta"])])
+            ik_context, ik = self.controller.ik_state(self.context)
+            ik_context.SetDiscreteState(ik.eta_state, [float(self.resume["eta"])])
             self.started = True
             return k
         self.utime0 = msg.utime

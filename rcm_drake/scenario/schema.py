@@ -31,6 +31,7 @@ from pydrake.common.yaml import yaml_dump, yaml_dump_typed, yaml_load_data, yaml
 from pydrake.systems.analysis import SimulatorConfig
 
 from rcm_drake.control.estimator import EstimatorConfig, validate_estimator_config
+from rcm_drake.control.fused import AssemblyConfig, validate_assembly_config
 from rcm_drake.control.gains import GainsConfig, validate_gains_config
 from rcm_drake.control.ik import IKConfig, validate_ik_config
 from rcm_drake.control.inputs import SERVO_MODELS, ControllerInputsConfig, validate_controller_inputs_config
@@ -93,6 +94,7 @@ class Scenario(StationConfig):
     sensor: SensorConfig = field(default_factory=SensorConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    controller_assembly: AssemblyConfig = field(default_factory=AssemblyConfig)
     #: Drake's own simulator config, applied with ApplySimulatorConfig.
     simulator: SimulatorConfig = field(default_factory=SimulatorConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
@@ -344,6 +346,7 @@ def validate_scenario(s: Scenario) -> None:
     validate_sensor_config(s.sensor)
     validate_filter_config(s.filter)
     validate_supervisor_config(s.supervisor)
+    validate_assembly_config(s.controller_assembly)
     validate_simulator_config(s.simulator)
     validate_output_config(s.output)
     validate_controller_inputs_config(s.controller_inputs)

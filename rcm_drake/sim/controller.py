@@ -15,6 +15,7 @@ from rcm_drake.control.estimator import (
     payload_body_indices,
     tip_force_noise_covariance,
 )
+from rcm_drake.control.fused import BACK_LAYOUT, FRONT_LAYOUT, FusedBlocks
 from rcm_drake.control.ik import AugmentedJacobianIK
 from rcm_drake.control.laws.interface import LAW_INPUTS, LAW_OUTPUT, logged_outputs
 from rcm_drake.control.laws.registry import resolve_law
@@ -127,7 +128,10 @@ class RcmController(Diagram):
     tare) ->
     selector -> [low-pass ->] admittance law (or the fixed-RCM baseline) ->
     [safety supervisor ->] augmented-Jacobian IK. Bracketed blocks are
-    optional (scenario sections filter, supervisor).
+    optional (scenario sections filter, supervisor). With
+    ``controller_assembly.fused`` (the default) the blocks other than the law run
+    in one system (rcm_drake.control.fused.FusedBlocks, ``self.core``); else each
+    is a system of this diagram. The same ports and numbers either way.
 
     Inputs: ``ft_wrench_S``, ``robot_state``, ``robot_acceleration`` (from the
     station), ``sensor_status`` (3, optional, from the sensor model),
@@ -142,22 +146,33 @@ class RcmController(Diagram):
         Diagram.__init__(self)
         builder = DiagramBuilder()
         self.blocks = b = make_blocks(scenario, station)
-        for block in b.values():
-            builder.AddSystem(block)
-        out = PortSource(builder, b)
-        est, sel, law, ik = b["estimator"], b["selector"], b["rcm_law"], b["ik"]
+        self.fused = bool(scenario.controller_assembly.fused)
+        law = b["rcm_law"]
         c = builder.Connect
-        for name in ("robot_state", "robot_acceleration"):
-            builder.ExportInput(est.GetInputPort(name), name)
-        builder.ExportInput(est.GetInputPort("ft_wrench_S"), "ft_wrench_S")
-        c(out("ik", "eta"), est.GetInputPort("eta"))
-        for name in ("gamma_hat", "lateral_force", "f_rcm_case1_W", "f_rcm_case2_W", "f_ins_case2_W"):
-            c(out("estimator", name), sel.GetInputPort(name))
-        c(out("ik", "eta"), sel.GetInputPort("eta"))
-        f_rcm_hat = out("selector", "f_rcm_hat_W")
-        if "filter" in b:
-            c(f_rcm_hat, b["filter"].GetInputPort("f_in_W"))
-            f_rcm_hat = b["filter"].GetOutputPort("f_out_W")
+        if self.fused:
+            self.core = core = builder.AddNamedSystem(
+                "controller_blocks", FusedBlocks({k: v for k, v in b.items() if k != "rcm_law"}))
+            builder.AddSystem(law)
+            out = FusedPortSource(builder, core, b)
+            inputs = core
+            f_rcm_hat = out("filter", "f_out_W")
+        else:
+            self.core = None
+            for block in b.values():
+                builder.AddSystem(block)
+            out = PortSource(builder, b)
+            est, sel = b["estimator"], b["selector"]
+            inputs = est
+            c(out("ik", "eta"), est.GetInputPort("eta"))
+            for name in ("gamma_hat", "lateral_force", "f_rcm_case1_W", "f_rcm_case2_W", "f_ins_case2_W"):
+                c(out("estimator", name), sel.GetInputPort(name))
+            c(out("ik", "eta"), sel.GetInputPort("eta"))
+            f_rcm_hat = out("selector", "f_rcm_hat_W")
+            if "filter" in b:
+                c(f_rcm_hat, b["filter"].GetInputPort("f_in_W"))
+                f_rcm_hat = b["filter"].GetOutputPort("f_out_W")
+        for name in ("ft_wrench_S", "robot_state", "robot_acceleration"):
+            builder.ExportInput(inputs.GetInputPort(name), name)
         builder.ExportOutput(f_rcm_hat, "f_rcm_hat_W")
         # The law interface (rcm_drake.control.laws.interface): every input by name.
         law_sources = {
@@ -178,19 +193,27 @@ class RcmController(Diagram):
                 c(law_sources[name], law.GetInputPort(name))
             else:  # measured from outside the controller (e.g. a trocar tracker)
                 builder.ExportInput(law.GetInputPort(name), name)
-        if "supervisor" in b:
-            sup = b["supervisor"]
-            c(law.GetOutputPort("v_rcm_cmd_W"), sup.GetInputPort("v_rcm_cmd_W"))
-            c(f_rcm_hat, sup.GetInputPort("f_rcm_hat_W"))
-            c(out("estimator", "f_ins_case2_W"), sup.GetInputPort("f_ins_hat_W"))
-            c(out("estimator", "estimate_held"), sup.GetInputPort("estimate_held"))
-            builder.ExportInput(sup.GetInputPort("sensor_status"), "sensor_status")
-            c(out("supervisor", "v_rcm_cmd_safe_W"), ik.GetInputPort("v_rcm_cmd_W"))
-            c(out("supervisor", "hold"), ik.GetInputPort("hold"))
+        if self.fused:
+            c(law.GetOutputPort("v_rcm_cmd_W"), core.GetInputPort("v_rcm_cmd_W"))
+            if core.sensor_status_input is not None:
+                builder.ExportInput(core.sensor_status_input, "sensor_status")
+            tip_path = core
         else:
-            c(law.GetOutputPort("v_rcm_cmd_W"), ik.GetInputPort("v_rcm_cmd_W"))
-        builder.ExportInput(ik.GetInputPort("x_ins_desired_W"), "x_ins_desired_W")
-        builder.ExportInput(ik.GetInputPort("v_ins_desired_W"), "v_ins_desired_W")
+            ik = b["ik"]
+            if "supervisor" in b:
+                sup = b["supervisor"]
+                c(law.GetOutputPort("v_rcm_cmd_W"), sup.GetInputPort("v_rcm_cmd_W"))
+                c(f_rcm_hat, sup.GetInputPort("f_rcm_hat_W"))
+                c(out("estimator", "f_ins_case2_W"), sup.GetInputPort("f_ins_hat_W"))
+                c(out("estimator", "estimate_held"), sup.GetInputPort("estimate_held"))
+                builder.ExportInput(sup.GetInputPort("sensor_status"), "sensor_status")
+                c(out("supervisor", "v_rcm_cmd_safe_W"), ik.GetInputPort("v_rcm_cmd_W"))
+                c(out("supervisor", "hold"), ik.GetInputPort("hold"))
+            else:
+                c(law.GetOutputPort("v_rcm_cmd_W"), ik.GetInputPort("v_rcm_cmd_W"))
+            tip_path = ik
+        builder.ExportInput(tip_path.GetInputPort("x_ins_desired_W"), "x_ins_desired_W")
+        builder.ExportInput(tip_path.GetInputPort("v_ins_desired_W"), "v_ins_desired_W")
         for name, (key, port) in CONTROLLER_OUTPUTS.items():
             if key in b and b[key].HasOutputPort(port):
                 builder.ExportOutput(out(key, port), name)
@@ -200,6 +223,16 @@ class RcmController(Diagram):
             builder.ExportOutput(law.GetOutputPort(name), name)
         builder.BuildInto(self)
         self.set_name("rcm_controller")
+
+    def ik_state(self, root_context):
+        """``(context, groups)``: the mutable context of the system that holds the IK's
+        state in ``root_context`` (the diagram's root context) and its state group
+        indices ``groups.command_state``, ``eta_state``, ``etadot_state``,
+        ``sigma_min_state``, ``held_state``: the IK's own, or the fused system's."""
+        if self.core is not None:
+            return self.core.GetMyMutableContextFromRoot(root_context), self.core.ik_groups
+        ik = self.blocks["ik"]
+        return ik.GetMyMutableContextFromRoot(root_context), ik
 
 
 #: Blocks whose per-step computation is one packed output: block key -> (packed
@@ -235,3 +268,37 @@ class PortSource:
             self._builder.Connect(block.GetOutputPort(packed), demux.get_input_port())
             self._split[key] = demux
         return self._split[key].get_output_port(list(layout).index(name))
+
+
+class FusedPortSource:
+    """``out(block_key, port_name)`` of :class:`PortSource` for a :class:`FusedBlocks`:
+    the port carrying that block's named output, a part of the fused system's ``front``
+    or ``back`` output (through a Demultiplexer each, added to ``builder`` on first
+    use) or one of its state outputs."""
+
+    #: block key -> its output name -> (fused output, part name); None: a state output.
+    PARTS = {
+        "estimator": {name: ("front", name) for name in ESTIMATE_LAYOUT},
+        "selector": {name: ("front", f"selection.{name}") for name in SELECTION_LAYOUT},
+        "filter": {"f_out_W": ("front", "f_rcm_hat_W")},  # the selection's without one
+        "supervisor": {name: ("back", name) for name in SUPERVISION_LAYOUT},
+        "ik": {"x_rcm_W": ("front", "x_rcm_W"), "x_ins_W": ("front", "x_ins_W"),
+               "robot_desired_state": None, "eta": None, "sigma_min": None, "held": None},
+    }
+
+    def __init__(self, builder: DiagramBuilder, core: FusedBlocks, blocks: dict):
+        self._builder, self._core, self._blocks, self._split = builder, core, blocks, {}
+
+    def __call__(self, key: str, name: str):
+        if key not in self.PARTS:  # the law: a system of its own
+            return self._blocks[key].GetOutputPort(name)
+        part = self.PARTS[key][name]
+        if part is None:
+            return self._core.GetOutputPort(name)
+        packed, part_name = part
+        layout = FRONT_LAYOUT if packed == "front" else BACK_LAYOUT
+        if packed not in self._split:
+            demux = self._builder.AddNamedSystem(f"controller_{packed}_split", Demultiplexer(list(layout.values())))
+            self._builder.Connect(self._core.GetOutputPort(packed), demux.get_input_port())
+            self._split[packed] = demux
+        return self._split[packed].get_output_port(list(layout).index(part_name))
