@@ -3,6 +3,7 @@ timing is asserted; speed is reported by the benchmark, not tested)."""
 import json
 
 from rcm_drake.cli import main
+from rcm_drake.studies.bench import TICK_LAWS
 
 
 def test_bench_quick_writes_json_and_markdown(tmp_path):
@@ -16,7 +17,8 @@ def test_bench_quick_writes_json_and_markdown(tmp_path):
     assert k["samples"] > 0 and k["chain_us_median"] > 0 and k["diff_ik_us_median"] > 0
     assert k["diff_ik_failures"] == 0
     t = r["control_tick"]  # the controller's cost per tick, by law (issue 19)
-    assert [row["law"] for row in t["rows"]] == ["fixed_rcm", "adaptive", "hybrid", "oracle"]
+    assert [row["law"] for row in t["rows"]] == list(TICK_LAWS)
+    assert {"adaptive (blocks)", "hybrid (blocks)"} <= set(TICK_LAWS)  # the assembly fusing replaces
     for row in t["rows"]:
         k = row["control_tick_us"]
         assert k["count"] == round(t["duration_s"] / 1e-3)  # compare_sine: 1 ms control

@@ -35,8 +35,11 @@ MAIN = DIAGRAMS_DIR / "breathing_iiwa.yaml"
 #: The per-tick cost's scenario (issue 19's targets): 2 cm p-p at 0.25 Hz, 1 x ATI Gamma
 #: noise, 1 ms control, loggers on (as a direct run).
 TICK_SCENARIO = DIAGRAMS_DIR / "compare_sine.yaml"
-#: The laws whose per-tick cost the bench reports.
-TICK_LAWS = ("fixed_rcm", "adaptive", "hybrid", "oracle")
+#: The laws whose per-tick cost the bench reports; a row ``<law> (blocks)`` runs that
+#: law with each block a system of its own (``controller_assembly.fused: false``), the
+#: assembly the fused one replaces, in the same run.
+TICK_LAWS = ("fixed_rcm", "adaptive", "hybrid", "oracle", "adaptive (blocks)", "hybrid (blocks)")
+BLOCKS_ROW = " (blocks)"
 
 
 def _timed_sim(loop):
@@ -190,9 +193,11 @@ def control_tick_by_law(duration, repeats, laws=TICK_LAWS):
     also in process CPU time (``*_cpu``), which a shared machine's other jobs disturb
     less than wall time. ``clock``: what measuring costs, the paper's law with and
     without the clock, interleaved."""
-    def scenario(law):
+    def scenario(row):
+        law = row.removesuffix(BLOCKS_ROW)
+        assembly = ["controller_assembly.fused=false"] if row.endswith(BLOCKS_ROW) else []
         return load_scenario(TICK_SCENARIO, [f"duration_s={duration}", "output.replay=false",
-                                             *law_overrides(law)])
+                                             *law_overrides(law), *assembly])
 
     def timed(loop, clock=True):
         if not clock:
