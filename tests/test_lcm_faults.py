@@ -48,6 +48,19 @@ def test_status_latency_steps_late_without_events():
     assert c["status_received"] == session.driver.counts["statuses"]
 
 
+@pytest.mark.parametrize("latency", [1, 3])
+def test_command_latency_delays_each_command_that_many_periods(latency):
+    """A command sent at the status of utime u reaches the driver ``latency`` periods
+    later (the link ticks once per period; the last ones in flight at the end are
+    delivered by the session's flush, without a driver step)."""
+    session, _, _, commands = _run(f"lcm.faults.command.latency_periods={latency}", duration=0.4)
+    T = session.scenario.control_period_s
+    delays = [round((t - c.utime * 1e-6) / T, 6) for t, c in commands if c.utime > 0]
+    in_flight = len(delays) - latency
+    assert delays[:in_flight] == [float(latency)] * in_flight
+    assert delays[in_flight:] == [float(k) for k in range(latency - 1, -1, -1)]  # flushed at the end
+
+
 def test_lost_statuses_free_run_then_hold_with_an_event():
     session, sig, events, _ = _run("lcm.faults.status.drop_rate=0.5", "lcm.faults.status.seed=4")
     c = session.controller.counts

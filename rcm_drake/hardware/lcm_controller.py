@@ -473,8 +473,9 @@ class LcmController:
         self.command_publisher.ForcedPublish(self._cmd_ctx)
         self.counts["steps"] += 1
         self.counts["commands"] += 1
-        if self.link is not None:
-            self.link.tick(t)
+        # The command's fault link (self.link) is ticked once per period by the loop that
+        # runs this controller (the session, the soak, run_control_loop), not here: a
+        # second tick per period would halve the channel's latency.
 
     def signals(self) -> dict:
         out = {}
