@@ -78,13 +78,14 @@ def closed_loop_vs_plant(duration, repeats, periods=(0.001, 0.005)):
                 ratio_four_blocks_to_plant=b_med / p_med, by_period=by_period)
 
 
-def per_step_counts(duration, period=0.001):
+def per_step_counts(duration, period=0.001, scenario=MAIN, overrides=()):
     """Python work per control step of the closed loop (breathing_iiwa, supervisor
-    on): the Python callbacks Drake makes (calls of this package's functions from
-    C++: output, cache and update callbacks), and the port and cache evaluations
-    made from Python (``Eval``, ``HasValue``), counted by cProfile over one run and
-    divided by the number of control steps; with the callbacks by function."""
-    s = load_scenario(MAIN, [f"duration_s={duration}", f"control_period_s={period}"])
+    on, or ``scenario`` with ``overrides``): the Python callbacks Drake makes (calls
+    of this package's functions from C++: output, cache and update callbacks), and the
+    port and cache evaluations made from Python (``Eval``, ``HasValue``), counted by
+    cProfile over one run and divided by the number of control steps; with the
+    callbacks by function."""
+    s = load_scenario(scenario, [f"duration_s={duration}", f"control_period_s={period}", *overrides])
     loop = build_closed_loop(s, log=False)
     prof = cProfile.Profile()
     prof.enable()
