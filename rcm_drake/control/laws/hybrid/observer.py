@@ -507,8 +507,8 @@ class TrocarObserver(LeafSystem):
         if n is not None and self._Q1_axial_delta[0, 0] != 0.0:
             Q = Q + np.kron(self._Q1_axial_delta, np.outer(n, n))
         s, P = kf_predict(s_old, P_old, self._F, Q)
+        E = lateral_basis(n, self._r_ref) if n is not None else None  # the plane across the shaft
         if finite:
-            E = lateral_basis(n, self._r_ref)
             x_c = x_ee + eta * d
             # identification signals: the force, and x_c through the force's low-pass,
             # relative to their values at the (re)start, where the high-passes start at
@@ -582,13 +582,12 @@ class TrocarObserver(LeafSystem):
             h = np.zeros(9)
             h[:3] = n
             s, P = kf_update_scalar(s, P, float(n @ self._x_T0), h, self._r_axial_prior)
-        var = float(np.max(np.diag(P)[:3]))
+        var = max(P[0, 0], P[1, 1], P[2, 2])  # the largest position variance
         if var > self._P_cap:  # bounded while holding
             P *= self._P_cap / var
         if not (np.isfinite(s).all() and np.isfinite(P).all()):  # numeric trouble: keep the last
             s, P, status[0] = s_old.copy(), P_old.copy(), 0.0
         if n is not None:
-            E = lateral_basis(n, self._r_ref)
             status[2] = math.sqrt(max(float(np.trace(E.T @ P[:3, :3] @ E)) / 2, 0.0))
         else:
             status[2] = math.sqrt(max(float(np.trace(P[:3, :3])) / 3, 0.0))
