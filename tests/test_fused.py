@@ -28,6 +28,8 @@ RUNS = {
     # NaN readings for 50 ms: the estimate held, the supervisor holding, the IK held
     "nonfinite_burst": ("fault_nonfinite_burst", ["sensor.nonfinite_bursts=[{start_s: 0.3, duration_s: 0.05}]"]),
     "dropout": ("fault_sensor_dropout", ["sensor.dropouts=[{start_s: 0.3, duration_s: 0.2}]"]),
+    # the optional blocks left out: no low-pass, no supervisor
+    "no_filter_no_supervisor": ("compare_sine", ["filter.cutoff_hz=0", "supervisor.enabled=false"]),
 }
 
 
