@@ -6,8 +6,10 @@ import json
 
 import numpy as np
 import pytest
+from drake import lcmt_drake_signal
 
-from rcm_drake.hardware.session import run_via_lcm
+from rcm_drake.control.laws.hybrid.law import LOGGED_OUTPUTS
+from rcm_drake.hardware.session import LcmSession, lcm_scenario, run_via_lcm
 from rcm_drake.lcm.log import read_log
 from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
@@ -180,3 +182,26 @@ def test_hybrid_fusing_a_tracker_over_lcm_is_one_clear_error(capsys, tmp_path):
     assert code == 2
     assert "observer.tracker_fusion = 'axial'" in err[-1] and "allowed over LCM: none" in err[-1]
     assert "Traceback" not in "\n".join(err)
+
+
+def test_a_laws_own_signals_over_lcm_in_the_telemetry_and_the_run_folder():
+    """The hybrid law's observer estimates (the law's ``logged_outputs``) are in the
+    controller's telemetry and in the run's signals, as in a directly wired run, and
+    say the same: the trocar estimate over LCM follows the direct run's."""
+    s = lcm_scenario(load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml", overrides=[
+        T5, "duration_s=2.0", "controller=hybrid"]))
+    session = LcmSession(s)
+    names = set()
+    session.bus.subscribe(s.lcm.channels.telemetry, lambda ch, data, *_: names.update(
+        lcmt_drake_signal.decode(bytes(data)).coord))
+    session.run()
+    signals = session.signals()
+    direct = run_scenario(s, figures=False, replay=False).signals
+    for name in LOGGED_OUTPUTS:
+        assert name in signals and name in direct, name
+        assert any(c == name or c.startswith(f"{name}[") for c in names), (name, sorted(names)[:10])
+    moved = np.ptp(direct["x_trocar_hat_W"][:, 0])
+    assert moved > 1e-3  # the estimate follows the breathing trocar (mm, not noise)
+    n = min(len(signals["t"]), len(direct["t"]))
+    gap = np.abs(signals["x_trocar_hat_W"][:n] - direct["x_trocar_hat_W"][:n]).max()
+    assert gap < 0.1 * moved

@@ -45,7 +45,7 @@ from pydrake.manipulation import IiwaCommandSender, IiwaControlMode, IiwaStatusR
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, TriggerType
 from pydrake.systems.lcm import LcmPublisherSystem, _Serializer_
-from pydrake.systems.primitives import Demultiplexer, LogVectorOutput, Multiplexer, TrajectorySource
+from pydrake.systems.primitives import Demultiplexer, Multiplexer, TrajectorySource
 
 from rcm_drake.control.inputs import connect_derived_acceleration
 from rcm_drake.control.laws import REGISTRY
@@ -60,6 +60,7 @@ from rcm_drake.scenario.trajectories import tip_trajectory
 from rcm_drake.sim.closed_loop import LOGGED
 from rcm_drake.sim.controller import RcmController
 from rcm_drake.sim.identification import servo_model_for
+from rcm_drake.sim.signals import SignalLogger
 
 __all__ = ["LcmController", "ControllerStartError", "TELEMETRY_PORTS"]
 
@@ -216,6 +217,8 @@ class LcmController:
             else:
                 out = system.GetOutputPort(port) if port else system.get_output_port()
             sources[name] = out
+        for name in controller.law_outputs:  # the law's own signals (the law interface)
+            sources[name] = controller.GetOutputPort(name)
         telemetry = builder.AddNamedSystem("telemetry_sender", SignalSender(
             {name: out.size() for name, out in sources.items()}))
         for name, out in sources.items():
@@ -224,13 +227,13 @@ class LcmController:
             ch.telemetry, lcmt_drake_signal, pub_lcm, publish_triggers=forced))
         builder.Connect(telemetry.message_output, self.telemetry_publisher.get_input_port())
         self.loggers = {}
-        if log:
-            for name, out in sources.items():
-                if name == "status_utime":
-                    continue
-                sink = LogVectorOutput(out, builder, s.output.log_period_s)
-                sink.set_name(f"log_{name}")
-                self.loggers[name] = sink
+        if log:  # one log for every signal (sim.signals.SignalLogger), read by name
+            logged = {name: out for name, out in sources.items() if name != "status_utime"}
+            logger = builder.AddSystem(SignalLogger({name: out.size() for name, out in logged.items()},
+                                                    s.output.log_period_s))
+            for name, out in logged.items():
+                builder.Connect(out, logger.GetInputPort(name))
+            self.loggers = logger.signals
         self.diagram = builder.Build()
         self.diagram.set_name(f"rcm_lcm_controller_{s.controller}")
 
