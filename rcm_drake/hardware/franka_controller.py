@@ -41,7 +41,6 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     Demultiplexer,
-    LogVectorOutput,
     PassThrough,
     TrajectorySource,
 )
@@ -58,7 +57,7 @@ from rcm_drake.scenario.trajectories import tip_trajectory
 from rcm_drake.sim.closed_loop import LOGGED
 from rcm_drake.sim.controller import RcmController
 from rcm_drake.sim.identification import servo_model_for
-from rcm_drake.sim.signals import signals_npz
+from rcm_drake.sim.signals import SignalLogger, signals_npz
 
 try:  # the optional extra: pip install 'rcm-drake[franka]'
     import pylibfranka
@@ -255,10 +254,12 @@ class FrankaController:
             for name, (key, port) in logged.items():
                 if key == "controller" and controller.HasOutputPort(port):
                     sources[name] = controller.GetOutputPort(port)
+            # one log for every signal (sim.signals.SignalLogger), read by name
+            logger = builder.AddSystem(SignalLogger({name: out.size() for name, out in sources.items()},
+                                                    s.output.log_period_s))
             for name, out in sources.items():
-                sink = LogVectorOutput(out, builder, s.output.log_period_s)
-                sink.set_name(f"log_{name}")
-                self.loggers[name] = sink
+                builder.Connect(out, logger.GetInputPort(name))
+            self.loggers = logger.signals
         self.diagram = builder.Build()
         self.diagram.set_name(f"rcm_franka_controller_{s.controller}")
         self.simulator = Simulator(self.diagram)
