@@ -237,7 +237,8 @@ def test_stale_ft_stops_the_motion(scenario, tmp_path):
 
 def test_missed_tick_stops_the_motion(scenario, tmp_path):
     """The controller's process stalls 50 ms once: libfranka's period shows missed
-    cycles beyond missed_cycles_allowed (the default, 2), and the motion stops."""
+    cycles beyond missed_cycles_allowed (10 here: above the 4 to 7 ms gaps two processes
+    on a 2-core machine give now and then, docs/franka.md), and the motion stops."""
     import pylibfranka
 
     stalled = []
@@ -248,7 +249,7 @@ def test_missed_tick_stops_the_motion(scenario, tmp_path):
             time.sleep(0.05)
         return False
 
-    config = FrankaControlConfig(velocity_feedforward_s=0.1, over_budget_in_row=10_000)
+    config = FrankaControlConfig(velocity_feedforward_s=0.1, over_budget_in_row=10_000, missed_cycles_allowed=10)
     controller, stop, mode = _run_with(scenario, tmp_path, after, config=config)
     assert stop.kind == "missed_tick"
     assert "missed_cycles_allowed" in str(stop)
