@@ -86,6 +86,24 @@ def test_an_unsure_observer_gives_the_papers_law_and_bad_input_gives_zero():
         _eval(law, {**INPUTS, **bad, "trocar_position_variance": np.array([1e-12, 1e-12])}), 0.0)
 
 
+def test_the_fallback_until_identified_is_the_papers_law_with_the_excitation():
+    """law_settings.fallback_until_identified: while K_env_hat is still the observer's
+    first guess, (I - n n^T)(K_adm f + v_exc) whatever the trocar estimate; once it has
+    moved, the hybrid law's equation again."""
+    config = HybridConfig(fallback_until_identified=True)
+    law = HybridLaw(0.1, config)
+    inputs = {**INPUTS, **OBS, "trocar_position_variance": np.array([1e-12, 1e-12])}
+    guess = config.observer.K_env_initial
+    v = _eval(law, {**inputs, "K_env_hat": np.array([guess])})
+    n = INPUTS["d_ins_W"] / np.linalg.norm(INPUTS["d_ins_W"])
+    u = 0.1 * INPUTS["f_rcm_hat_W"] + OBS["v_excitation_W"]
+    np.testing.assert_allclose(v, u - (u @ n) * n, rtol=1e-12, atol=1e-15)
+    assert np.linalg.norm(OBS["x_trocar_hat_W"] - INPUTS["x_rcm_W"]) > 1e-4  # the estimate would pull
+    moved = _eval(law, {**inputs, "K_env_hat": np.array([1.01 * guess])})
+    np.testing.assert_allclose(moved, _eval(HybridLaw(0.1, HybridConfig()), inputs), rtol=1e-12)
+    assert np.linalg.norm(moved - v) > 1e-4
+
+
 #: The tracker the oracle rows state (there is no default tracker).
 PERFECT = TrackerConfig(latency_s=0.0, position_noise_m=0.0, velocity_noise_m_s=0.0, frame_period_s=0.0)
 ORACLE = [f"law_settings={json.dumps({'tracker': PERFECT_TRACKER})}"]

@@ -40,7 +40,7 @@ from typing import Optional
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
-from rcm_drake.control.laws.admittance import check_gain
+from rcm_drake.control.laws.admittance import check_gain, gain_times_perp
 from rcm_drake.control.laws.hybrid.observer import (
     OBSERVER_STATUS_NAMES,
     ObserverConfig,
@@ -75,6 +75,10 @@ class HybridConfig:
     lead_s: float = 0.0  # s, the estimate is extrapolated this far (0: measured best, see docs)
     confidence_std_m: float = 2.0e-4  # m, s of the weights w, w_ax
     axial: bool = True  # the axial term on/off
+    #: while the observer's K_env estimate is still its first guess (no identification
+    #: accepted yet), act as the paper's law plus the identification's excitation,
+    #: (I - n n^T)(K_adm f_rcm_hat + v_exc) (docs/hybrid.md)
+    fallback_until_identified: bool = False
     observer: ObserverConfig = field(default_factory=ObserverConfig)
     tracker: Optional[TrackerConfig] = None
 
@@ -88,6 +92,8 @@ def validate_hybrid_config(c: HybridConfig, where: str, control_period_s: float 
     positive(f"{where}.confidence_std_m", c.confidence_std_m)
     if not isinstance(c.axial, bool):
         bad(f"{where}.axial", c.axial, "true | false")
+    if not isinstance(c.fallback_until_identified, bool):
+        bad(f"{where}.fallback_until_identified", c.fallback_until_identified, "true | false")
     validate_observer_config(c.observer, f"{where}.observer")
     if c.observer.tracker_fusion != "none" and c.tracker is None:
         raise ScenarioError(
@@ -138,7 +144,10 @@ class HybridLaw(LeafSystem):
     ``d_ins_W``, ``x_rcm_W``) and the observer's ``x_trocar_hat_W``,
     ``v_trocar_hat_W``, ``trocar_position_variance`` (2), ``x_excitation_W``,
     ``v_excitation_W``,
-    ``observer_status`` (its ``rejected`` flag leaves the admittance term out).
+    ``observer_status`` (its ``rejected`` flag leaves the admittance term out),
+    ``K_env_hat`` (1; with ``fallback_until_identified``, while it equals the
+    observer's first guess the output is the paper's law plus the excitation's
+    velocity, ``(I - n n^T)(K_adm f_rcm_hat_W + v_excitation_W)``).
     Output ``v_rcm_cmd_W`` (3, m/s, world); zero on non-finite input.
     """
 
@@ -151,6 +160,8 @@ class HybridLaw(LeafSystem):
         sizes = dict(x_trocar_hat_W=3, v_trocar_hat_W=3,
                      trocar_position_variance=2, x_excitation_W=3, v_excitation_W=3,
                      observer_status=len(OBSERVER_STATUS_NAMES))
+        self._obs_K = self.DeclareVectorInputPort("K_env_hat", 1)  # read with the fallback only
+        self._K_guess = float(config.observer.K_env_initial)
         self._obs = {name: self.DeclareVectorInputPort(name, size) for name, size in sizes.items()}
         self._rejected = OBSERVER_STATUS_NAMES.index("rejected")
         self.v_rcm_cmd_output = self.DeclareVectorOutputPort(
@@ -163,6 +174,12 @@ class HybridLaw(LeafSystem):
         x_rcm = self._law["x_rcm_W"].Eval(context)
         if not np.isfinite(np.concatenate([f, d, x_rcm] + list(ev.values()))).all():
             output.SetFromVector(np.zeros(3))
+            return
+        if self.config.fallback_until_identified and self._obs_K.Eval(context)[0] == self._K_guess:
+            # the wall not identified yet: the paper's law (eq. RCM_velocity2) and the
+            # excitation's velocity, which the identification needs, across the shaft
+            u = f + ev["v_excitation_W"] / self.K_adm
+            output.SetFromVector(gain_times_perp(self.K_adm, tuple(d.tolist()), tuple(u.tolist())))
             return
         var = ev["trocar_position_variance"]
         output.SetFromVector(hybrid_velocity(
