@@ -117,9 +117,7 @@ class FusedBlocks(LeafSystem):
         est_initial = est.CreateDefaultContext()
         estimate0 = np.concatenate([est_initial.get_discrete_state(est.held_state[name]).value()
                                     for name in ESTIMATE_PARTS])
-        selection0 = [sel.CreateDefaultContext().get_discrete_state(g).value()[0] for g in (
-            sel.case_state, sel.switch_since_state, sel.tip_force_state, sel.onset_cusum_state,
-            sel.release_cusum_state)]
+        selection0 = sel.stored_state(sel.CreateDefaultContext())
         ik_context = ik.CreateDefaultContext()
         groups = dict(
             estimate=estimate0, selection=np.array(selection0),
