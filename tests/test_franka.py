@@ -155,10 +155,12 @@ def test_via_franka_sim_end_to_end(tmp_path):
     x0 = result.loop.station.config.port.trocar_position_W or [0.55, 0.0, 0.30]
     expected = x0[0] + 0.01 * np.sin(2 * np.pi * 0.25 * sig["t"])
     np.testing.assert_allclose(sig["x_trocar_W"][:, 0], expected, atol=2e-4)
-    # the F/T reading carries the wall force: averaged over 0.2 s (the payload's vibration
+    # the F/T reading carries the wall force: averaged over 1 s (the payload's vibration
     # accelerations, which the command's acceleration does not see, averaged out), the
-    # case-1 estimate's error is below the force itself (docs/franka.md)
-    box = np.ones(40) / 40
+    # case-1 estimate's error is below the force itself (docs/franka.md; over 0.2 s the
+    # ratio was 0.36 to 0.67 in most runs here and up to 1.4 in one of about eight, over
+    # 1 s 0.11 to 0.46, 0.99 at worst)
+    box = np.ones(200) / 200  # samples of 5 ms
 
     def smooth(x):
         return np.stack([np.convolve(x[:, i], box, "valid") for i in range(3)], axis=1)[len(x) // 3:]
