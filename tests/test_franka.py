@@ -172,7 +172,7 @@ def test_via_franka_sim_end_to_end(tmp_path):
     tick = m["control_tick_us"]
     # every 1 ms cycle of the 3 s is either a tick run or a cycle the loaded machine missed
     missed = m["franka"]["missed_cycles"]
-    assert missed < 300  # the path ran at the robot's rate, not a run of misses
+    assert missed < 600  # the path ran at the robot's rate, not a run of misses (seen: 0 to 276)
     assert tick["count"] + missed == pytest.approx(3000, abs=5)
     assert 0 < tick["p50"] <= tick["p99"] <= tick["max"]
     assert tick["period_us"] == pytest.approx(1000.0)
