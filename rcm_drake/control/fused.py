@@ -60,7 +60,6 @@ BACK_LAYOUT = dict(SUPERVISION_LAYOUT)
 
 _SEL = sum(ESTIMATE_LAYOUT.values())  # where the selection starts in ``front``
 _F = _SEL + sum(SELECTION_LAYOUT.values())  # f_rcm_hat_W
-_FK = _F + 3  # x_ins_W, x_rcm_W
 
 
 def _initial(block, group: int) -> np.ndarray:
@@ -236,9 +235,9 @@ class FusedBlocks(LeafSystem):
         if hold:
             result = ik.step(None, q, eta, True, None, None, None)
         else:
-            pc = plant_context(self._ik_pc, context)
-            ik._plant.SetPositions(pc, ik._robot, np.array(q))
-            result = ik.step(pc, q, eta, False, self.x_ins_desired_input.Eval(context).tolist(),
+            # The front evaluated above posed the IK's plant context at this command (a
+            # valid front was computed at this state, and nothing poses it elsewhere).
+            result = ik.step(plant_context(self._ik_pc, context), q, eta, False, self.x_ins_desired_input.Eval(context).tolist(),
                              self.v_ins_desired_input.Eval(context).tolist()
                              if self.v_ins_desired_input.HasValue(context) else _ZERO3, v_cmd)
         store_ik_step(self.ik_groups, discrete_state, result)

@@ -308,8 +308,10 @@ class GammaCaseSelector(LeafSystem):
         self.onset_cusum_state = int(self.DeclareDiscreteState(BasicVector([0.0])))
         self.release_cusum_state = int(self.DeclareDiscreteState(BasicVector([0.0])))
         # state group -> its value's index in ``selection`` (SELECTION_LAYOUT)
-        self._stored = list(zip((self.case_state, self.switch_since_state, self.tip_force_state,
-                                 self.onset_cusum_state, self.release_cusum_state), SELECTION_STORED))
+        # the stored groups in the order of selection_values' ``stored``
+        self._stored_groups = (self.case_state, self.switch_since_state, self.tip_force_state,
+                               self.onset_cusum_state, self.release_cusum_state)
+        self._stored = list(zip(self._stored_groups, SELECTION_STORED))
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, controller_callback(self._update))
 
         # The per-step computation is ONE output, ``selection`` (SELECTION_LAYOUT): the
@@ -393,9 +395,7 @@ class GammaCaseSelector(LeafSystem):
         """(vote, switch_since, tip_force_present, onset_cusum, release_cusum): the
         stored state of ``context``, in the order :meth:`selection_values` takes."""
         xd = context.get_discrete_state()
-        return tuple(xd.get_value(group)[0] for group in (
-            self.case_state, self.switch_since_state, self.tip_force_state, self.onset_cusum_state,
-            self.release_cusum_state))
+        return tuple(xd.get_value(group)[0] for group in self._stored_groups)
 
     def _calc_selection(self, context, output):
         test = self._test_active(context)

@@ -146,10 +146,9 @@ class RcmController(Diagram):
         Diagram.__init__(self)
         builder = DiagramBuilder()
         self.blocks = b = make_blocks(scenario, station)
-        self.fused = bool(scenario.controller_assembly.fused)
         law = b["rcm_law"]
         c = builder.Connect
-        if self.fused:
+        if scenario.controller_assembly.fused:
             self.core = core = builder.AddNamedSystem(
                 "controller_blocks", FusedBlocks({k: v for k, v in b.items() if k != "rcm_law"}))
             builder.AddSystem(law)
@@ -223,6 +222,11 @@ class RcmController(Diagram):
             builder.ExportOutput(law.GetOutputPort(name), name)
         builder.BuildInto(self)
         self.set_name("rcm_controller")
+
+    @property
+    def fused(self) -> bool:
+        """True when the blocks run as one FusedBlocks system (``self.core``)."""
+        return self.core is not None
 
     def ik_state(self, root_context):
         """``(context, groups)``: the mutable context of the system that holds the IK's
