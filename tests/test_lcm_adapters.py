@@ -16,6 +16,7 @@ from rcm_drake.control.inputs import (
 )
 from rcm_drake.hardware.sim_driver import DriverClock
 from rcm_drake.lcm.alignment import CommandInForce, SampleAlignment, SampleHold
+from rcm_drake.lcm.config import LcmConfig
 from rcm_drake.lcm.links import FaultWindow, FaultyLink, LinkFaults
 from rcm_drake.lcm.log import LcmLogWriter, read_log
 from rcm_drake.lcm.messages import (
@@ -27,6 +28,7 @@ from rcm_drake.lcm.messages import (
     status_problem,
 )
 from rcm_drake.plant.measured_signals import MeasuredJointSignals, velocity_filter_alpha
+from rcm_drake.scenario import DIAGRAMS_DIR, ScenarioError, load_scenario
 
 T = 0.005
 
@@ -229,6 +231,33 @@ def test_sample_alignment_holds_on_stale_ft_and_foreign_statuses():
     align.time_input.FixValue(ctx, [(utime0 + 5000) * 1e-6])
     align.reference_input.FixValue(ctx, [utime0])  # truth of another status
     assert align.hold_output.Eval(ctx)[0] == 1.0
+
+
+@pytest.mark.parametrize("settle", [0, 1, 3])
+def test_sample_alignment_holds_settle_samples_after_a_predicted_command(settle):
+    """A sample whose command in force was predicted holds, and so do the next
+    ``settle`` samples (their servo-model accelerations still carry a possibly wrong
+    command); then the data are used again. The LCM controller's default is
+    LcmConfig.predicted_settle_samples."""
+    align = SampleAlignment(T, with_uncertain=True, settle_samples=settle)
+    ctx = align.CreateDefaultContext()
+    utime0 = 1_000_000
+    align.status_input.FixValue(ctx, [0.0, 0.0, 0.0])
+    holds = []
+    for k in range(12):
+        align.time_input.FixValue(ctx, [(utime0 + 5000 * k) * 1e-6])
+        align.uncertain_input.FixValue(ctx, [1.0 if k == 4 else 0.0])
+        ctx.SetTime(k * T)
+        holds.append(align.hold_output.Eval(ctx)[0])
+        _step(align, ctx, k * T)
+    expected = [1.0 if 4 <= k <= 4 + settle else 0.0 for k in range(12)]
+    assert holds == expected
+    assert SampleAlignment(T, with_uncertain=True).settle_samples == LcmConfig().predicted_settle_samples
+
+
+def test_lcm_predicted_settle_samples_out_of_range_is_one_clear_error():
+    with pytest.raises(ScenarioError, match=r"lcm\.predicted_settle_samples"):
+        load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml", overrides=["lcm.predicted_settle_samples=11"])
 
 
 def test_command_in_force_reports_then_predicts_with_the_observed_lag():

@@ -153,7 +153,8 @@ class LcmController:
         # The estimator's reading, joint state and accelerations stay with the sample they belong to.
         measured = s.controller_inputs.mode == "measured"
         align = builder.AddNamedSystem("sample_alignment", SampleAlignment(
-            T, with_reference=not measured, with_uncertain=measured))
+            T, with_reference=not measured, with_uncertain=measured,
+            settle_samples=s.lcm.predicted_settle_samples))
         builder.Connect(status_rx.get_time_measured_output_port(), align.time_input)
         builder.Connect(ft_rx.status_output, align.status_input)
         holds = {}

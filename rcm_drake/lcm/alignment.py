@@ -14,6 +14,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
+from rcm_drake.lcm.config import LcmConfig
 from rcm_drake.sensing.sensor_model import sample_index
 
 __all__ = ["SampleAlignment", "SampleHold", "CommandInForce"]
@@ -35,7 +36,7 @@ class SampleAlignment(LeafSystem):
     State ``info`` ([utime0, last uncertain sample])."""
 
     def __init__(self, period: float, with_reference: bool = False, with_uncertain: bool = False,
-                 settle_samples: int = 3):
+                 settle_samples: int = LcmConfig.predicted_settle_samples):
         super().__init__()
         self.period = float(period)
         self.settle_samples = int(settle_samples)

@@ -76,7 +76,13 @@ class LcmConfig:
     starts there). ``max_free_run_periods``: when no status arrives in a period,
     the controller steps anyway with its last data (the estimate repeats, the
     command stream does not stall), at most this many periods in a row; then it
-    holds (0: always hold)."""
+    holds (0: always hold). ``predicted_settle_samples``: after a sample whose
+    commanded position in force was predicted (its status lost), the estimator's
+    inputs stay held this many more samples, in case the servo model ran on a
+    wrong command (one lost with the status); 1 by default: with 5 % drops on
+    every channel and one period of latency, 10 fault seeds, the steady peak was
+    lower than with 3 in 8 of them (mean 0.66 against 0.80 mm, worst 0.79
+    against 1.17 mm; docs/lcm.md, "What compounds")."""
 
     channels: ChannelsConfig = field(default_factory=ChannelsConfig)
     driver: DriverConfig = field(default_factory=DriverConfig)
@@ -84,6 +90,7 @@ class LcmConfig:
     stream: StreamConfig = field(default_factory=StreamConfig)
     start_tolerance_rad: float = 0.01
     max_free_run_periods: int = 2
+    predicted_settle_samples: int = 1
 
 
 def validate_lcm_config(c: LcmConfig, where: str = "lcm") -> None:
@@ -114,3 +121,4 @@ def validate_lcm_config(c: LcmConfig, where: str = "lcm") -> None:
     in_range(f"{where}.stream.relock_s", c.stream.relock_s, 0.01, 3600.0, "s")
     positive(f"{where}.start_tolerance_rad", c.start_tolerance_rad)
     integer(f"{where}.max_free_run_periods", c.max_free_run_periods, 0, 10)
+    integer(f"{where}.predicted_settle_samples", c.predicted_settle_samples, 0, 10)
