@@ -7,7 +7,7 @@ import pytest
 from drake import lcmt_iiwa_command
 
 from rcm_drake.hardware.session import LcmSession, lcm_scenario
-from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
+from rcm_drake.scenario import DIAGRAMS_DIR, ScenarioError, load_scenario
 
 WINDOW = "[{start_s: 0.3, duration_s: 0.1}]"
 
@@ -76,6 +76,33 @@ def test_lost_commands_leave_the_last_one_in_force():
     pc = sig["position_commanded"]
     repeats = np.sum(np.all(pc[1:] == pc[:-1], axis=1) & np.any(sig["q_cmd"][1:] != sig["q_cmd"][:-1], axis=1))
     assert repeats > 0  # the driver held the last command while the controller moved on
+
+
+def _held_periods(sig):
+    """Periods in which the driver kept the previous command while the controller moved on."""
+    pc = sig["position_commanded"]
+    return int(np.sum(np.all(pc[1:] == pc[:-1], axis=1) & np.any(sig["q_cmd"][1:] != sig["q_cmd"][:-1], axis=1)))
+
+
+def test_command_copies_make_a_lost_command_rare():
+    """lcm.command_copies = 2 against 30 % of the command datagrams lost (independently):
+    a period without a fresh command goes from about 30 % to about 9 %; the driver
+    applies one copy and counts the other as a repeat; nothing is lost uncounted."""
+    drop = "lcm.faults.command.drop_rate=0.3"
+    one, sig1, _, _ = _run(drop)
+    two, sig2, _, commands = _run(drop, "lcm.command_copies=2")
+    steps = two.controller.counts["steps"]
+    assert two.controller.counts["commands"] == 2 * one.controller.counts["commands"]
+    held1, held2 = _held_periods(sig1) / len(sig1["t"]), _held_periods(sig2) / len(sig2["t"])
+    assert 0.15 < held1 < 0.45 and held2 < 0.5 * held1, (held1, held2)
+    d = two.driver.counts
+    assert d["commands_repeated"] > 0.3 * steps  # both copies arrived: the second is a repeat
+    assert d["commands_applied"] + d["commands_repeated"] == d["commands_received"] == len(commands)
+    stats = two.controller.link.stats[two.scenario.lcm.channels.command]
+    assert stats["sent"] == two.controller.counts["commands"]
+    assert stats["delivered"] + stats["dropped"] == stats["sent"]
+    with pytest.raises(ScenarioError, match=r"lcm\.command_copies"):
+        lcm_scenario(load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml", overrides=["lcm.command_copies=0"]))
 
 
 def test_stale_status_holds_and_repeats_the_last_command():

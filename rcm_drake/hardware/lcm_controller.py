@@ -250,6 +250,7 @@ class LcmController:
         self._truth_value = (self.diagram.GetInputPort("lcmt_drake_signal").FixValue(
             ctx, AbstractValue.Make(lcmt_drake_signal())) if not measured else None)
         self._cmd_ctx = self.command_publisher.GetMyContextFromRoot(self.context)
+        self.command_copies = s.lcm.command_copies
         self._tel_ctx = self.telemetry_publisher.GetMyContextFromRoot(self.context)
         self.started = False
         self.utime0 = None
@@ -363,8 +364,14 @@ class LcmController:
                         "(no step; the last command is sent again)")
             self._holding = problem
         if self.started:
+            self._publish_command()
+
+    def _publish_command(self):
+        """The command in the controller's output, ``lcm.command_copies`` times (the
+        driver applies the first copy that arrives and counts the others as repeats)."""
+        for _ in range(self.command_copies):
             self.command_publisher.ForcedPublish(self._cmd_ctx)
-            self.counts["commands"] += 1
+        self.counts["commands"] += self.command_copies
 
     def poll(self) -> bool:
         """Pump the bus, then handle every status received since the last call
@@ -474,9 +481,8 @@ class LcmController:
         self.k, self.t = k, t
         self.telemetry_publisher.ForcedPublish(self._tel_ctx)  # the signals at t, before its updates
         self.simulator.AdvancePendingEvents()
-        self.command_publisher.ForcedPublish(self._cmd_ctx)
+        self._publish_command()
         self.counts["steps"] += 1
-        self.counts["commands"] += 1
         # The command's fault link (self.link) is ticked once per period by the loop that
         # runs this controller (the session, the soak, run_control_loop), not here: a
         # second tick per period would halve the channel's latency.

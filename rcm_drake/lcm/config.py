@@ -82,7 +82,13 @@ class LcmConfig:
     wrong command (one lost with the status); 1 by default: with 5 % drops on
     every channel and one period of latency, 10 fault seeds, the steady peak was
     lower than with 3 in 8 of them (mean 0.66 against 0.80 mm, worst 0.79
-    against 1.17 mm; docs/lcm.md, "What compounds")."""
+    against 1.17 mm; docs/lcm.md, "What compounds"). ``command_copies``: each
+    command is published this many times per period (the driver applies the first
+    copy that arrives and counts the rest as repeats): against losses that are
+    independent per datagram (a lossy wire, a switch) 2 copies make a lost command,
+    which costs a period of motion in position mode, rare (5 % -> 0.25 %); they do not
+    help against a receiver whose socket buffer is full (both copies go). 1 (one
+    command per period, as drake-iiwa-driver expects) by default."""
 
     channels: ChannelsConfig = field(default_factory=ChannelsConfig)
     driver: DriverConfig = field(default_factory=DriverConfig)
@@ -91,6 +97,7 @@ class LcmConfig:
     start_tolerance_rad: float = 0.01
     max_free_run_periods: int = 2
     predicted_settle_samples: int = 1
+    command_copies: int = 1
 
 
 def validate_lcm_config(c: LcmConfig, where: str = "lcm") -> None:
@@ -122,3 +129,4 @@ def validate_lcm_config(c: LcmConfig, where: str = "lcm") -> None:
     positive(f"{where}.start_tolerance_rad", c.start_tolerance_rad)
     integer(f"{where}.max_free_run_periods", c.max_free_run_periods, 0, 10)
     integer(f"{where}.predicted_settle_samples", c.predicted_settle_samples, 0, 10)
+    integer(f"{where}.command_copies", c.command_copies, 1, 4)
