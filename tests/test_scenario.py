@@ -54,6 +54,19 @@ def test_overrides_set_nested_keys_with_yaml_values():
     assert s.gains.K_adm == 0.05 and s.trocar_motion.kind == "step"
 
 
+def test_numbers_in_exponent_form_are_numbers(tmp_path):
+    """``6e-6`` (no decimal point: a string to YAML 1.1) is a number in a file and in
+    --set, as a user writes it; ``5e`` is not."""
+    path = tmp_path / "s.yaml"
+    path.write_text("base: " + str(MAIN) + "\ncontroller_inputs: {position_resolution_rad: 6e-6}\n"
+                    "sensor: {bias: [1e-2, 0, 0, 0, 0, -2E+0]}\n")
+    s = load_scenario(path, ["gains.K_adm=5e-2"])
+    assert s.controller_inputs.position_resolution_rad == 6e-6
+    assert s.sensor.bias == [0.01, 0.0, 0.0, 0.0, 0.0, -2.0] and s.gains.K_adm == 0.05
+    with pytest.raises(ScenarioError, match=r"gains\.K_adm: expected a number; got '5e'"):
+        load_scenario(MAIN, ["gains.K_adm=5e"])
+
+
 @pytest.mark.parametrize("override, field, allowed", [
     ("robot=ur5", "robot", "iiwa14 | xarm7 | virtual_arm | fr3 (built in), or a mapping"),
     ("controller=pid", "controller", "adaptive | fixed_rcm"),

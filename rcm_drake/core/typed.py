@@ -5,6 +5,7 @@ the scenario loader and by every RCM law that loads its own ``law_settings``."""
 from __future__ import annotations
 
 import dataclasses
+import re
 import types
 import typing
 
@@ -47,8 +48,13 @@ def describe(tp) -> str:
             str: "a string", type(None): "null"}.get(tp, str(tp))
 
 
+#: A number in exponent form without a decimal point (``6e-6``): YAML 1.1 (Drake's
+#: untyped reader) leaves it a string, Drake's typed loader reads it as the number.
+_EXPONENT_NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)[eE][+-]?\d+")
+
 _SCALAR_OK = {
-    float: lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
+    float: lambda v: (isinstance(v, (int, float)) and not isinstance(v, bool)
+                      or isinstance(v, str) and _EXPONENT_NUMBER.fullmatch(v) is not None),
     int: lambda v: isinstance(v, int) and not isinstance(v, bool),
     bool: lambda v: isinstance(v, bool),
     str: lambda v: isinstance(v, str),
