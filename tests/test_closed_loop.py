@@ -5,7 +5,7 @@ import functools
 import numpy as np
 import pytest
 
-from rcm_drake.analysis.metrics import first_order_rcm_error
+from rcm_drake.analysis.metrics import first_order_rcm_error, rcm_point_along_shaft_m
 from rcm_drake.outputs.run_folder import run_scenario
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario
 
@@ -132,3 +132,24 @@ def test_virtual_arm_follows_the_patients_push_and_stays_in_the_port():
     during = (t > push.start_s + 1.5) & (t < push.end_s)
     assert np.abs(s["f_rcm_hat_W"][during] @ np.asarray(push.force_W)).max() < 0.3
     assert m["rcm_error_mm"]["max"] <= 3.0
+
+
+def test_the_rcm_point_stays_at_the_port_along_the_shaft():
+    """Over a run the controller's RCM point must not walk along the shaft away from the
+    port (eta's error as a length: analysis.metrics.rcm_point_along_shaft_m). The law's
+    velocity is across the MEASURED shaft, which lags the commanded one; given to the IK
+    as is (``ik.rcm_velocity_on_commanded_shaft: false``, the paper's IK) its small part
+    along the commanded shaft is integrated into eta. 5 ms control, measured inputs,
+    24 s: the walk with the default is under half of that without (docs/lcm.md, "The
+    RCM along the shaft")."""
+    def walk_mm(*overrides):
+        s = load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml",
+                          ["duration_s=24", "control_period_s=0.005", "output.replay=false", *overrides])
+        r = run_scenario(s, figures=False, replay=False)
+        t = np.asarray(r.signals["t"])
+        along = 1e3 * rcm_point_along_shaft_m(r.signals)
+        first, last = along[(t > 2.0) & (t <= 6.0)].mean(), along[t > 20.0].mean()  # whole breaths
+        return last - first
+    default, as_given = walk_mm(), walk_mm("ik.rcm_velocity_on_commanded_shaft=false")
+    assert abs(as_given) > 0.015  # 0.07 mm/min (0.021 mm here): the walk is there to be removed
+    assert abs(default) < 0.5 * abs(as_given), (default, as_given)

@@ -7,6 +7,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydrake.multibody.tree import JacobianWrtVariable
 
+from rcm_drake.control import equations as rm
 from rcm_drake.control.gains import GainsConfig
 from rcm_drake.control.ik import AugmentedJacobianIK, IKConfig
 from rcm_drake.plant import names
@@ -180,6 +181,54 @@ def test_rcm_follows_the_admittance_command(setup):
         step(ik, ctx, x_ins0, v)
     np.testing.assert_allclose(ik.x_rcm_output.Eval(ctx), x_rcm0 + 0.2 * v, atol=2e-5)
     np.testing.assert_allclose(ik.x_ins_output.Eval(ctx), x_ins0, atol=2e-5)
+
+
+def test_rcm_velocity_on_shaft_keeps_across_across_and_along_along():
+    """equations.rcm_velocity_on_shaft: a velocity across the law's shaft m comes out
+    across the IK's shaft n (same size to second order in the angle); one along m comes
+    out along n; a degenerate axis leaves the velocity as it is."""
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        m = rng.normal(size=3)
+        n = m + 3e-3 * np.linalg.norm(m) * rng.normal(size=3)  # a few mrad apart
+        across = np.cross(m, rng.normal(size=3))
+        v = np.array(rm.rcm_velocity_on_shaft(tuple(across), tuple(m), tuple(n)))
+        assert abs(v @ n) <= 1e-12 * np.linalg.norm(v) * np.linalg.norm(n)
+        assert np.linalg.norm(v) == pytest.approx(np.linalg.norm(across), rel=1e-4)
+        along = 0.01 * m / np.linalg.norm(m)
+        w = np.array(rm.rcm_velocity_on_shaft(tuple(along), tuple(m), tuple(n)))
+        np.testing.assert_allclose(w, 0.01 * n / np.linalg.norm(n), atol=1e-15)
+    for bad in ((0.0, 0.0, 0.0), (np.nan, 0.0, 1.0)):
+        assert rm.rcm_velocity_on_shaft((1.0, 2.0, 3.0), bad, (0.0, 0.0, 1.0)) == (1.0, 2.0, 3.0)
+        assert rm.rcm_velocity_on_shaft((1.0, 2.0, 3.0), (0.0, 0.0, 1.0), bad) == (1.0, 2.0, 3.0)
+
+
+def test_a_velocity_across_a_lagging_shaft_does_not_slide_eta(setup):
+    """The law's velocity is across the MEASURED shaft (``d_ins_law_W``), which lags the
+    commanded one by a few mrad: given as is (the paper's IK, or the input unconnected)
+    its part along the commanded shaft goes into eta (the RCM slides along the shaft);
+    re-expressed on the commanded shaft (the default) eta does not move and the RCM
+    point moves across the shaft as asked."""
+    def run(on_shaft: bool, connect: bool):
+        ik, ctx = make_ik(setup, rcm_velocity_on_commanded_shaft=on_shaft)
+        x_rcm0, x_ins0 = ik.x_rcm_output.Eval(ctx).copy(), ik.x_ins_output.Eval(ctx).copy()
+        d = x_ins0 - x_rcm0
+        lag = d + 5e-3 * np.linalg.norm(d) * np.array([1.0, 0.0, 0.0])  # the measured shaft, 5 mrad off
+        v = np.cross(lag, [0.0, 1.0, 0.0])
+        v = 0.01 * v / np.linalg.norm(v)  # 10 mm/s across the measured shaft
+        if connect:
+            ik.d_ins_law_input.FixValue(ctx, lag)
+        _, eta, _, etadot, _ = step(ik, ctx, x_ins0, v)
+        return eta, etadot, v, d, ik.x_rcm_output.Eval(ctx) - x_rcm0
+    eta_fixed, etadot_fixed, v, d, dx = run(True, True)
+    n = d / np.linalg.norm(d)
+    assert abs(etadot_fixed) < 1e-9 and abs(dx @ n) < 1e-9
+    np.testing.assert_allclose(dx, DT * (v - (v @ n) * n), atol=1e-9)
+    for on_shaft, connect in ((False, True), (True, False)):
+        _, etadot, v, d, dx = run(on_shaft, connect)
+        # v . n: 10 mm/s x 5 mrad = 50 um/s along the shaft, all of it into eta:
+        # eta_dot = (n . v) / |x_ins - x_ee|, and |x_ins - x_ee| = |x_ins - x_rcm| / (1 - eta0)
+        assert etadot == pytest.approx((v @ n) * (1 - 0.25) / np.linalg.norm(d), rel=0.02)
 
 
 def test_singular_arm_command_stays_bounded(setup):

@@ -161,6 +161,14 @@ def rcm_point_offset_m(signals) -> np.ndarray:
     return np.linalg.norm(_f(signals["x_trocar_W"]) - rcm_point(signals), axis=-1)
 
 
+def rcm_point_along_shaft_m(signals) -> np.ndarray:
+    """The controller's RCM point's offset from the trocar centre ALONG the shaft,
+    ``n . (x_rcm - x_trocar)`` with n from x_ee to x_ins (N, m, signed): eta's error as a
+    length; zero when the controller's eta is at the trocar's place on the shaft."""
+    n = shaft_axis(signals["x_ee_W"], signals["x_ins_W"])
+    return np.einsum("ij,ij->i", rcm_point(signals) - _f(signals["x_trocar_W"]), n)
+
+
 def port_force_N(signals) -> np.ndarray:
     """|f_port_W|, the true force on the shaft at the port (N, newtons)."""
     return np.linalg.norm(_f(signals["f_port_W"]), axis=-1)

@@ -170,6 +170,37 @@ def admittance_velocity(f_rcm_hat, f_desired, d_ins, K_adm):
     return np.array((K * (e0 - c * d0), K * (e1 - c * d1), K * (e2 - c * d2)))
 
 
+def rcm_velocity_on_shaft(v_rcm, d_law, d_ik):
+    """Not in the paper: the law's RCM velocity ``v_rcm`` (a tuple of 3 floats, world
+    frame), given relative to the shaft axis ``d_law`` it was computed on (the measured
+    shaft, x_ins - x_ee), re-expressed on the IK's own shaft ``d_ik`` (at its command):
+    with m = d_law/|d_law|, n = d_ik/|d_ik|, a = m . v and u = v - a m (the part across
+    m), ``(I - n n^T) u + a n``: the part across the measured shaft stays across the
+    commanded one, the part along it (zero for the admittance law) goes along it.
+
+    Why: the commanded shaft leads the measured one by the servo's lag (and by more
+    while the estimator's inputs are held over lost messages), so a velocity across the
+    measured shaft has a small part along the commanded one; the IK integrates it into
+    eta, which then walks along the shaft away from the port (docs/lcm.md, "The RCM
+    along the shaft"). Returns ``v_rcm`` unchanged when either axis is zero or
+    non-finite."""
+    v0, v1, v2 = v_rcm
+    a0, a1, a2 = d_law
+    b0, b1, b2 = d_ik
+    aa = a0 * a0 + a1 * a1 + a2 * a2
+    bb = b0 * b0 + b1 * b1 + b2 * b2
+    if not (aa > 0.0 and bb > 0.0 and math.isfinite(aa) and math.isfinite(bb)):
+        return v_rcm
+    na = math.sqrt(aa)
+    m0, m1, m2 = a0 / na, a1 / na, a2 / na
+    a = m0 * v0 + m1 * v1 + m2 * v2
+    u0, u1, u2 = v0 - a * m0, v1 - a * m1, v2 - a * m2
+    nb = math.sqrt(bb)
+    n0, n1, n2 = b0 / nb, b1 / nb, b2 / nb
+    c = n0 * u0 + n1 * u1 + n2 * u2 - a
+    return (u0 - c * n0, u1 - c * n1, u2 - c * n2)
+
+
 def gamma_hat(m_b, f_b, d_ins, min_lateral_force):
     """Case criterion, eq. ``gama_criterion`` (with ``eq:18``..``eqn:criterion_gamma``):
     ``gamma_hat = |m_b| / |d_ins x f_b|``.

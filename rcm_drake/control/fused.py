@@ -60,6 +60,9 @@ BACK_LAYOUT = dict(SUPERVISION_LAYOUT)
 
 _SEL = sum(ESTIMATE_LAYOUT.values())  # where the selection starts in ``front``
 _F = _SEL + sum(SELECTION_LAYOUT.values())  # f_rcm_hat_W
+#: Where the estimate's shaft d_ins_W (what the law reads) is in ``front``.
+_D_INS = sum(size for name, size in ESTIMATE_LAYOUT.items() if name != "d_ins_W"
+             and list(ESTIMATE_LAYOUT).index(name) < list(ESTIMATE_LAYOUT).index("d_ins_W"))
 
 
 def _initial(block, group: int) -> np.ndarray:
@@ -239,5 +242,6 @@ class FusedBlocks(LeafSystem):
             # valid front was computed at this state, and nothing poses it elsewhere).
             result = ik.step(plant_context(self._ik_pc, context), q, eta, False, self.x_ins_desired_input.Eval(context).tolist(),
                              self.v_ins_desired_input.Eval(context).tolist()
-                             if self.v_ins_desired_input.HasValue(context) else _ZERO3, v_cmd)
+                             if self.v_ins_desired_input.HasValue(context) else _ZERO3, v_cmd,
+                             front[_D_INS:_D_INS + 3])
         store_ik_step(self.ik_groups, discrete_state, result)

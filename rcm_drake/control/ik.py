@@ -19,7 +19,7 @@ from pydrake.systems.framework import BasicVector, DiscreteStateIndex, LeafSyste
 
 from rcm_drake.control import equations as rm
 from rcm_drake.control.gains import GainsConfig, validate_ik_gains
-from rcm_drake.core.checks import bad, is_finite, nonneg, positive, sample_period
+from rcm_drake.core.checks import bad, boolean, is_finite, nonneg, positive, sample_period
 from rcm_drake.core.per_step import all_finite, declare_plant_context, plant_context
 from rcm_drake.core.tick_timing import controller_callback
 from rcm_drake.plant import names
@@ -46,6 +46,10 @@ class IKConfig:
         (rad, >= 0).
     velocity_limit_scale: ``|qdot_i| <= scale * velocity_limit_i`` (> 0; uniform
         scaling of the whole velocity).
+    rcm_velocity_on_commanded_shaft: re-express the law's RCM velocity, computed on the
+        measured shaft (input ``d_ins_law_W``), on the IK's own shaft before solving
+        (equations.rcm_velocity_on_shaft; not in the paper); false: used as given, as
+        in the paper, and eta then drifts along the shaft over long runs.
     """
 
     eta_min: float = 0.05
@@ -54,6 +58,7 @@ class IKConfig:
     max_damping: float = 0.05
     joint_limit_margin: float = 0.02
     velocity_limit_scale: float = 1.0
+    rcm_velocity_on_commanded_shaft: bool = True
 
 
 def validate_ik_config(config: IKConfig, where: str = "ik") -> None:
@@ -65,6 +70,7 @@ def validate_ik_config(config: IKConfig, where: str = "ik") -> None:
     nonneg(f"{where}.max_damping", config.max_damping)
     nonneg(f"{where}.joint_limit_margin", config.joint_limit_margin)
     positive(f"{where}.velocity_limit_scale", config.velocity_limit_scale)
+    boolean(f"{where}.rcm_velocity_on_commanded_shaft", config.rcm_velocity_on_commanded_shaft)
 
 
 class AugmentedJacobianIK(LeafSystem):
@@ -181,6 +187,8 @@ class AugmentedJacobianIK(LeafSystem):
         self.v_rcm_cmd_input = self.DeclareVectorInputPort("v_rcm_cmd_W", 3)
         # Optional: >= 0.5 holds the robot still (the safety supervisor's order).
         self.hold_input = self.DeclareVectorInputPort("hold", 1)
+        # Optional: the shaft the law's v_rcm_cmd_W refers to (x_ins - x_ee, measured).
+        self.d_ins_law_input = self.DeclareVectorInputPort("d_ins_law_W", 3)
 
         # Named state.
         plant.SetPositions(default_context, self._robot, q0)
@@ -252,12 +260,15 @@ class AugmentedJacobianIK(LeafSystem):
             v_WRcm_cmd[2],
         ]
 
-    def _solve_floats(self, plant_context, eta, p_WIns_desired, v_WIns_desired, v_WRcm_cmd):
+    def _solve_floats(self, plant_context, eta, p_WIns_desired, v_WIns_desired, v_WRcm_cmd, d_law=None):
         """eq. (16) on lists of floats at the context's q: ``([qdot; etadot] list,
         sigma_min, J, xdot)``, the solution None when the task velocity is non-finite
-        or absurd."""
+        or absurd. ``d_law``: the shaft v_WRcm_cmd refers to (see
+        IKConfig.rcm_velocity_on_commanded_shaft), or None."""
         p_WEe, p_WIns = self._fk(plant_context)
-        J, _ = self._jacobian(plant_context, eta, p_WEe, p_WIns)
+        J, d = self._jacobian(plant_context, eta, p_WEe, p_WIns)
+        if d_law is not None and self.config.rcm_velocity_on_commanded_shaft:
+            v_WRcm_cmd = rm.rcm_velocity_on_shaft(tuple(v_WRcm_cmd), tuple(d_law), d)
         xdot = self._task(p_WIns, p_WIns_desired, v_WIns_desired, v_WRcm_cmd)
         if not (all_finite(xdot) and max(map(abs, xdot)) < _ABSURD):  # overflow risk
             return None, math.nan, J, xdot
@@ -270,7 +281,7 @@ class AugmentedJacobianIK(LeafSystem):
         sol, smin = rm.redundancy_resolution_eta(J, xdot, w_eta, p.damping_threshold, p.max_damping)
         return sol, smin, J, xdot
 
-    def solve(self, q, eta, x_ins_des, v_ins_des, v_rcm_cmd):
+    def solve(self, q, eta, x_ins_des, v_ins_des, v_rcm_cmd, d_law=None):
         """One IK step's velocity ``([qdot; etadot], sigma_min, J_total, xdot_cmd)`` at
         (q, eta), before velocity scaling and limits (eq. 16). For inspection and
         tests (on a plant context of its own); the update computes the same."""
@@ -278,7 +289,7 @@ class AugmentedJacobianIK(LeafSystem):
         self._plant.SetPositions(plant_context, self._robot, np.asarray(q, dtype=float))
         tl = lambda v: np.asarray(v, dtype=float).tolist()  # noqa: E731
         sol, smin, J, xdot = self._solve_floats(plant_context, float(eta), tl(x_ins_des), tl(v_ins_des),
-                                                tl(v_rcm_cmd))
+                                                tl(v_rcm_cmd), None if d_law is None else tl(d_law))
         sol = np.full(self._n + 1, math.nan) if sol is None else np.array(sol)
         return sol, smin, J, np.array(xdot)
 
@@ -288,17 +299,18 @@ class AugmentedJacobianIK(LeafSystem):
         self._plant.SetPositions(pc, self._robot, context.get_discrete_state(self.command_state).value()[: self._n])
         return pc
 
-    def step(self, pc, q, eta, hold: bool, p_WIns_desired, v_WIns_desired, v_WRcm_cmd):
+    def step(self, pc, q, eta, hold: bool, p_WIns_desired, v_WIns_desired, v_WRcm_cmd, d_law=None):
         """One update from the command ``q`` (list of n floats), ``eta`` and the inputs
-        (lists of floats; the task inputs are not read while ``hold``), with ``pc`` a
-        plant context of the block's plant posed at ``q``. Returns ``(command [q;
-        qdot] (list of 2n), eta, etadot, sigma_min, held)``; sigma_min is None when
-        held (the stored one is kept)."""
+        (lists of floats; the task inputs are not read while ``hold``; ``d_law`` the
+        shaft the RCM velocity refers to, or None), with ``pc`` a plant context of the
+        block's plant posed at ``q``. Returns ``(command [q; qdot] (list of 2n), eta,
+        etadot, sigma_min, held)``; sigma_min is None when held (the stored one is
+        kept)."""
         n = self._n
         sol = None
         if not hold:
             if all_finite(p_WIns_desired) and all_finite(v_WRcm_cmd) and all_finite(v_WIns_desired):
-                sol, smin, _, _ = self._solve_floats(pc, eta, p_WIns_desired, v_WIns_desired, v_WRcm_cmd)
+                sol, smin, _, _ = self._solve_floats(pc, eta, p_WIns_desired, v_WIns_desired, v_WRcm_cmd, d_law)
                 if sol is not None and not all_finite(sol):
                     sol = None  # e.g. an overflow in the solve
         if sol is None:  # hold the command: same q and eta, zero velocity; say so
@@ -343,7 +355,8 @@ class AugmentedJacobianIK(LeafSystem):
                 self.x_ins_desired_input.Eval(context).tolist(),
                 self.v_ins_desired_input.Eval(context).tolist()
                 if self.v_ins_desired_input.HasValue(context) else _ZERO3,
-                self.v_rcm_cmd_input.Eval(context).tolist())
+                self.v_rcm_cmd_input.Eval(context).tolist(),
+                self.d_ins_law_input.Eval(context).tolist() if self.d_ins_law_input.HasValue(context) else None)
         store_ik_step(self, discrete_state, result)
 
     def _calc_fk(self, context, value):

@@ -472,8 +472,11 @@ class _Recorder:
         if self._minute is None or minute != self._minute["minute"] - 1:
             self._close_minute()
             self._minute = dict(minute=minute + 1, t_start_s=t, rcm_error_mm_max=0.0, rcm_error_mm_rms=0.0,
-                                port_force_N_max=0.0, samples=0)
+                                port_force_N_max=0.0, samples=0, rcm_point_along_shaft_mm=0.0, _along_n=0)
         m = self._minute
+        if self.last_x_rcm is not None:  # the controller's RCM point along the shaft from the trocar
+            m["rcm_point_along_shaft_mm"] += 1e3 * float(np.dot(np.asarray(self.last_x_rcm) - v["x_trocar_W"], d))
+            m["_along_n"] += 1
         m["rcm_error_mm_max"] = max(m["rcm_error_mm_max"], err_mm)
         m["rcm_error_mm_rms"] += err_mm * err_mm  # (a sum of squares until the minute closes)
         m["port_force_N_max"] = max(m["port_force_N_max"], force)
@@ -489,6 +492,9 @@ class _Recorder:
         if self._minute is not None:
             self._minute["rss_mb"] = dict(rss or self.rss)
             self._minute["rcm_error_mm_rms"] = math.sqrt(self._minute["rcm_error_mm_rms"] / self._minute["samples"])
+            along_n = self._minute.pop("_along_n")
+            self._minute["rcm_point_along_shaft_mm"] = (self._minute["rcm_point_along_shaft_mm"] / along_n
+                                                        if along_n else None)
             self.minutes.append(self._minute)
             self._minute = None
 

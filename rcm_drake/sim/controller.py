@@ -199,6 +199,7 @@ class RcmController(Diagram):
             tip_path = core
         else:
             ik = b["ik"]
+            c(out("estimator", "d_ins_W"), ik.GetInputPort("d_ins_law_W"))  # the law's shaft
             if "supervisor" in b:
                 sup = b["supervisor"]
                 c(law.GetOutputPort("v_rcm_cmd_W"), sup.GetInputPort("v_rcm_cmd_W"))

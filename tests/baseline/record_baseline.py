@@ -6,7 +6,9 @@ Two baselines, read by tests/test_baseline.py:
   reshaped, under the OLD defaults (ideal controller inputs, the model's payload, the
   observer's first guess 500 N/m, 5 N s/m). Recorded on the commits named below with the
   defaults of then; re-recorded today it takes :data:`LEGACY_OVERRIDES`, which state
-  those defaults explicitly, so that the same code path is compared:
+  those defaults explicitly (the paper's IK among them: the law's RCM velocity used as
+  given, ``ik.rcm_velocity_on_commanded_shaft=false``), so that the same code path is
+  compared:
       .venv/bin/python tests/baseline/record_baseline.py [NAME ...]
 - ``figures_measured.json`` (``--measured``): today's defaults (measured controller
   inputs, the identified payload, the observer's generic first guess), as the files
@@ -38,7 +40,8 @@ DEFAULT_DURATION = 2.5
 MEASURED_DEFAULT_DURATION = 1.0
 #: The defaults the first baseline was recorded under, stated explicitly (for every
 #: file; the observer's only for the files whose law has one).
-LEGACY_OVERRIDES = ["controller_inputs.mode=ideal", "payload.source=model"]
+LEGACY_OVERRIDES = ["controller_inputs.mode=ideal", "payload.source=model",
+                    "ik.rcm_velocity_on_commanded_shaft=false"]
 LEGACY_OBSERVER_OVERRIDES = ["law_settings.observer.K_env_initial=500.0",
                              "law_settings.observer.B_env_initial=5.0"]
 FILES = {False: "figures.json", True: "figures_measured.json"}
