@@ -5,7 +5,8 @@ tests/baseline/record_baseline.py):
    main before the package was reshaped, under the old defaults (ideal controller
    inputs, the model's payload, the observer's first guess 500 N/m): each file runs
    with those stated explicitly (record_baseline.LEGACY_OVERRIDES: ``controller_inputs.mode=ideal``,
-   ``payload.source=model``, ``ik.rcm_velocity_on_commanded_shaft=false``, and the
+   ``payload.source=model``, ``ik.hold_rcm_along_shaft=false``,
+   ``supervisor.rate_limit_across_shaft=false``, and the
    observer's old guess for the hybrid files), so the
    same code path is compared. Noise-free scenarios to 1e-9 relative, noisy ones
    statistically (noise std and steady RCM error within 5 %), except those recorded

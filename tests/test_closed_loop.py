@@ -138,7 +138,7 @@ def test_the_rcm_point_stays_at_the_port_along_the_shaft():
     """Over a run the controller's RCM point must not walk along the shaft away from the
     port (eta's error as a length: analysis.metrics.rcm_point_along_shaft_m). The law's
     velocity is across the MEASURED shaft, which lags the commanded one; given to the IK
-    as is (``ik.rcm_velocity_on_commanded_shaft: false``, the paper's IK) its small part
+    as is (``ik.hold_rcm_along_shaft: false``, the paper's IK) its small part
     along the commanded shaft is integrated into eta. 5 ms control, measured inputs,
     24 s: the walk with the default is under half of that without (docs/lcm.md, "The
     RCM along the shaft")."""
@@ -150,6 +150,6 @@ def test_the_rcm_point_stays_at_the_port_along_the_shaft():
         along = 1e3 * rcm_point_along_shaft_m(r.signals)
         first, last = along[(t > 2.0) & (t <= 6.0)].mean(), along[t > 20.0].mean()  # whole breaths
         return last - first
-    default, as_given = walk_mm(), walk_mm("ik.rcm_velocity_on_commanded_shaft=false")
+    default, as_given = walk_mm(), walk_mm("ik.hold_rcm_along_shaft=false")
     assert abs(as_given) > 0.015  # 0.07 mm/min (0.021 mm here): the walk is there to be removed
     assert abs(default) < 0.5 * abs(as_given), (default, as_given)

@@ -95,12 +95,15 @@ def test_initial_outputs_from_state(setup):
 
 @pytest.mark.parametrize("seed", range(8))
 def test_one_update_solves_the_task(setup, seed):
-    """J_total [qdot; etadot] = [K_ins e + v_ff; v_rcm] to 1e-9 (J from Drake at q_cmd)."""
+    """J_total [qdot; etadot] = [K_ins e + v_ff; v_rcm] to 1e-9 (J from Drake at q_cmd):
+    eq. (16) as the paper writes it (``hold_rcm_along_shaft: false``); with it (the
+    default) the same q and eta less the step's second-order error along the shaft,
+    computed here from Drake's forward kinematics at the new command."""
     rng = np.random.default_rng(seed)
     _, _, q0 = setup
     q_start = q0 + rng.normal(size=7) * 0.1
     K = rng.uniform(5, 30, size=3)
-    ik, ctx = make_ik(setup, q0=q_start, K_ins=list(K))
+    ik, ctx = make_ik(setup, q0=q_start, K_ins=list(K), hold_rcm_along_shaft=False)
     x_ee, x_ins, Jee, Jins = drake_kinematics(setup, q_start)
     e = rng.normal(size=3) * 0.002
     v_ff = rng.normal(size=3) * 0.005
@@ -114,6 +117,14 @@ def test_one_update_solves_the_task(setup, seed):
                                atol=1e-9, rtol=0)
     np.testing.assert_allclose(q1, q_start + DT * qdot, atol=1e-15)
     assert eta1 == pytest.approx(0.25 + DT * etadot, abs=1e-15)
+    held, held_ctx = make_ik(setup, q0=q_start, K_ins=list(K))
+    q1_held, eta1_held, *_ = step(held, held_ctx, x_ins + e, v_rcm, v_ff)
+    np.testing.assert_allclose(q1_held, q1, atol=1e-15)
+    _, x_ins1, _, _ = drake_kinematics(setup, q1)
+    d = x_ins - x_ee
+    second_order = (x_ins1 - x_ins - DT * (Jins @ qdot)) @ d / (d @ d)
+    assert abs(second_order) > 1e-12  # there is one to take off
+    assert eta1_held == pytest.approx(eta1 - second_order, abs=1e-14)
 
 
 def test_feedforward_defaults_to_zero(setup):
@@ -210,7 +221,7 @@ def test_a_velocity_across_a_lagging_shaft_does_not_slide_eta(setup):
     re-expressed on the commanded shaft (the default) eta does not move and the RCM
     point moves across the shaft as asked."""
     def run(on_shaft: bool, connect: bool):
-        ik, ctx = make_ik(setup, rcm_velocity_on_commanded_shaft=on_shaft)
+        ik, ctx = make_ik(setup, hold_rcm_along_shaft=on_shaft)
         x_rcm0, x_ins0 = ik.x_rcm_output.Eval(ctx).copy(), ik.x_ins_output.Eval(ctx).copy()
         d = x_ins0 - x_rcm0
         lag = d + 5e-3 * np.linalg.norm(d) * np.array([1.0, 0.0, 0.0])  # the measured shaft, 5 mrad off
@@ -222,13 +233,14 @@ def test_a_velocity_across_a_lagging_shaft_does_not_slide_eta(setup):
         return eta, etadot, v, d, ik.x_rcm_output.Eval(ctx) - x_rcm0
     eta_fixed, etadot_fixed, v, d, dx = run(True, True)
     n = d / np.linalg.norm(d)
-    assert abs(etadot_fixed) < 1e-9 and abs(dx @ n) < 1e-9
+    # v . n: 10 mm/s x 5 mrad = 50 um/s along the shaft; given as is, all of it goes into
+    # eta: eta_dot = (n . v) / |x_ins - x_ee|, with |x_ins - x_ee| = |x_ins - x_rcm| / (1 - eta0)
+    as_given = (v @ n) * (1 - 0.25) / np.linalg.norm(d)
+    assert abs(etadot_fixed) < 0.01 * abs(as_given) and abs(dx @ n) < 0.01 * DT * abs(v @ n)
     np.testing.assert_allclose(dx, DT * (v - (v @ n) * n), atol=1e-9)
     for on_shaft, connect in ((False, True), (True, False)):
         _, etadot, v, d, dx = run(on_shaft, connect)
-        # v . n: 10 mm/s x 5 mrad = 50 um/s along the shaft, all of it into eta:
-        # eta_dot = (n . v) / |x_ins - x_ee|, and |x_ins - x_ee| = |x_ins - x_rcm| / (1 - eta0)
-        assert etadot == pytest.approx((v @ n) * (1 - 0.25) / np.linalg.norm(d), rel=0.02)
+        assert etadot == pytest.approx(as_given, rel=0.02)
 
 
 def test_singular_arm_command_stays_bounded(setup):
@@ -251,7 +263,7 @@ def test_singular_arm_command_stays_bounded(setup):
 
 def test_velocity_limits_scale_uniformly(setup):
     plant, h, q0 = setup
-    ik, ctx = make_ik(setup, velocity_limit_scale=0.5)
+    ik, ctx = make_ik(setup, velocity_limit_scale=0.5, hold_rcm_along_shaft=False)  # eq. (16) as written
     x = ik.x_ins_output.Eval(ctx).copy()
     target = x + [0.2, -0.1, 0.1]  # large error: raw command far above the limits
     raw, *_ = ik.solve(q0, 0.25, target, np.zeros(3), np.zeros(3))
@@ -345,7 +357,7 @@ def test_other_robots_one_update_solves_the_task(robot):
     cfg = StationConfig(robot=robot)
     plant, handles = make_control_plant(cfg)
     q0 = solve_start_pose(plant, handles, cfg)
-    ik = AugmentedJacobianIK(plant, robot, q0)
+    ik = AugmentedJacobianIK(plant, robot, q0, config=IKConfig(hold_rcm_along_shaft=False))  # eq. (16)
     ctx = ik.CreateDefaultContext()
     x_ee, x_ins, Jee, Jins = drake_kinematics((plant, handles, q0), q0)
     e, v_rcm = np.array([0.001, -0.002, 0.001]), np.array([0.002, 0.0, -0.001])

@@ -388,3 +388,37 @@ def test_rate_limit_ramps_the_command_and_stops_at_once():
     assert not v.any() and status[1] == 1.0
     v, _, _ = h.step(v=[0.04, 0.0, 0.0])  # released: ramps again from zero
     np.testing.assert_allclose(v, [2e-3, 0.0, 0.0], rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("across", [True, False])
+def test_rate_limit_acts_across_the_current_shaft(across):
+    """With the shaft given (``d_ins_W``) the rate limit acts on the command's part across
+    the CURRENT shaft, against the last command's part across it, and passes the part
+    along the shaft as the law gave it. The shaft tilts 5 mrad between two samples while
+    the law asks for a velocity across it: across the shaft, the limited command has no
+    part along it; on the whole vector (``rate_limit_across_shaft: false``, or the input
+    unconnected) it keeps part of the last command along the new shaft."""
+    h = Harness(SupervisorConfig(max_rcm_acceleration=2.0, rate_limit_across_shaft=across), period=1e-3)
+    d0 = np.array([0.0, 0.0, -0.4])
+    d1 = 0.4 * np.array([5e-3, 0.0, -1.0]) / np.hypot(5e-3, 1.0)
+    n1 = d1 / np.linalg.norm(d1)
+    h.sup.d_ins_input.FixValue(h.ctx, d0)
+    for _ in range(30):  # the command ramps to 0.04 m/s across the shaft d0, along x
+        h.step(v=[0.04, 0.0, 0.0])
+    h.sup.d_ins_input.FixValue(h.ctx, d1)
+    v_law = np.cross(n1, [0.0, 1.0, 0.0])
+    v_law = -0.01 * v_law / np.linalg.norm(v_law)  # a sudden change, across d1
+    v, _, _ = h.step(v=list(v_law))
+    b = np.array([0.04, 0.0, 0.0])
+    world = b + 2e-3 * (v_law - b) / np.linalg.norm(v_law - b)  # the old, whole-vector limit
+    if across:
+        assert abs(v @ n1) < 1e-15
+        lateral_b = b - (b @ n1) * n1
+        np.testing.assert_allclose(v, lateral_b + 2e-3 * (v_law - lateral_b) / np.linalg.norm(v_law - lateral_b),
+                                   atol=1e-15)
+        axial = 0.003 * n1  # a law's part along the shaft passes as it is
+        v2, _, _ = h.step(v=list(v_law + axial))
+        assert v2 @ n1 == pytest.approx(0.003, abs=1e-15)
+    else:
+        np.testing.assert_allclose(v, world, atol=1e-15)
+        assert abs(v @ n1) > 1e-4  # 0.04 m/s x 5 mrad of the last command along the new shaft

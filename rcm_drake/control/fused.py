@@ -196,7 +196,7 @@ class FusedBlocks(LeafSystem):
         v_safe, hold, status, _ = self._sup.supervise(
             float(sample_index(context.get_time(), self.period)), self._supervisor_state(context),
             self.v_rcm_cmd_input.Eval(context).tolist(), front[_F:_F + 3], front[6:9],
-            self._sensor_status(context), front[_N_EST])
+            self._sensor_status(context), front[_N_EST], front[_D_INS:_D_INS + 3])
         return v_safe, hold, status
 
     def _calc_back(self, context, output):

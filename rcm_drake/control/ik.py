@@ -46,10 +46,13 @@ class IKConfig:
         (rad, >= 0).
     velocity_limit_scale: ``|qdot_i| <= scale * velocity_limit_i`` (> 0; uniform
         scaling of the whole velocity).
-    rcm_velocity_on_commanded_shaft: re-express the law's RCM velocity, computed on the
-        measured shaft (input ``d_ins_law_W``), on the IK's own shaft before solving
-        (equations.rcm_velocity_on_shaft; not in the paper); false: used as given, as
-        in the paper, and eta then drifts along the shaft over long runs.
+    hold_rcm_along_shaft: keep the RCM point from walking along the shaft (not in the
+        paper; docs/lcm.md, "The RCM along the shaft"): the law's RCM velocity, computed
+        on the measured shaft (input ``d_ins_law_W``), is re-expressed on the IK's own
+        shaft before solving (equations.rcm_velocity_on_shaft), and each step's
+        second-order error along the shaft (the tip's forward kinematics at the new
+        command against its first-order prediction) is taken off eta. False: the
+        paper's IK as written; eta then walks along the shaft over long runs.
     """
 
     eta_min: float = 0.05
@@ -58,7 +61,7 @@ class IKConfig:
     max_damping: float = 0.05
     joint_limit_margin: float = 0.02
     velocity_limit_scale: float = 1.0
-    rcm_velocity_on_commanded_shaft: bool = True
+    hold_rcm_along_shaft: bool = True
 
 
 def validate_ik_config(config: IKConfig, where: str = "ik") -> None:
@@ -70,7 +73,7 @@ def validate_ik_config(config: IKConfig, where: str = "ik") -> None:
     nonneg(f"{where}.max_damping", config.max_damping)
     nonneg(f"{where}.joint_limit_margin", config.joint_limit_margin)
     positive(f"{where}.velocity_limit_scale", config.velocity_limit_scale)
-    boolean(f"{where}.rcm_velocity_on_commanded_shaft", config.rcm_velocity_on_commanded_shaft)
+    boolean(f"{where}.hold_rcm_along_shaft", config.hold_rcm_along_shaft)
 
 
 class AugmentedJacobianIK(LeafSystem):
@@ -264,10 +267,10 @@ class AugmentedJacobianIK(LeafSystem):
         """eq. (16) on lists of floats at the context's q: ``([qdot; etadot] list,
         sigma_min, J, xdot)``, the solution None when the task velocity is non-finite
         or absurd. ``d_law``: the shaft v_WRcm_cmd refers to (see
-        IKConfig.rcm_velocity_on_commanded_shaft), or None."""
+        IKConfig.hold_rcm_along_shaft), or None."""
         p_WEe, p_WIns = self._fk(plant_context)
         J, d = self._jacobian(plant_context, eta, p_WEe, p_WIns)
-        if d_law is not None and self.config.rcm_velocity_on_commanded_shaft:
+        if d_law is not None and self.config.hold_rcm_along_shaft:
             v_WRcm_cmd = rm.rcm_velocity_on_shaft(tuple(v_WRcm_cmd), tuple(d_law), d)
         xdot = self._task(p_WIns, p_WIns_desired, v_WIns_desired, v_WRcm_cmd)
         if not (all_finite(xdot) and max(map(abs, xdot)) < _ABSURD):  # overflow risk
@@ -310,7 +313,7 @@ class AugmentedJacobianIK(LeafSystem):
         sol = None
         if not hold:
             if all_finite(p_WIns_desired) and all_finite(v_WRcm_cmd) and all_finite(v_WIns_desired):
-                sol, smin, _, _ = self._solve_floats(pc, eta, p_WIns_desired, v_WIns_desired, v_WRcm_cmd, d_law)
+                sol, smin, J, _ = self._solve_floats(pc, eta, p_WIns_desired, v_WIns_desired, v_WRcm_cmd, d_law)
                 if sol is not None and not all_finite(sol):
                     sol = None  # e.g. an overflow in the solve
         if sol is None:  # hold the command: same q and eta, zero velocity; say so
@@ -329,6 +332,21 @@ class AugmentedJacobianIK(LeafSystem):
                 q_next[i], qdot[i] = hi, 0.0
         etadot = sol[n]
         eta_next = eta + dt * etadot
+        if self.config.hold_rcm_along_shaft:
+            # The Euler step's second-order error moves the shaft along itself, and the
+            # RCM point (the material point at eta) with it; the tip's position feedback
+            # then moves the shaft back and, through eq. (16), eta with it: the RCM point
+            # walks along the shaft. Undo it at once: the tip's FK at q_next against its
+            # first-order prediction, its part along the shaft taken off eta.
+            p_WEe, p_WIns = self._fk(pc)
+            v_tip = J[:3, :n] @ np.array(qdot)
+            self._plant.SetPositions(pc, self._robot, q_next)
+            _, p_WIns_next = self._fk(pc)
+            d = (p_WIns[0] - p_WEe[0], p_WIns[1] - p_WEe[1], p_WIns[2] - p_WEe[2])
+            a = sum((p_WIns_next[k] - p_WIns[k] - dt * v_tip[k]) * d[k] for k in range(3)) / (
+                d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+            eta_next -= a
+            etadot -= a / dt
         if eta_next < self._eta_min:
             eta_next, etadot = self._eta_min, 0.0
         elif eta_next > self._eta_max:

@@ -45,6 +45,12 @@ STATUS_NAMES = (
 N_STATUS = len(STATUS_NAMES)
 
 
+def _unit(d):
+    """d / |d| as a tuple, or None when d is zero or non-finite."""
+    d0, d1, d2 = d
+    n = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    return (d0 / n, d1 / n, d2 / n) if n > 0.0 and isfinite(n) else None
+
 
 @dataclass
 class SupervisorConfig:
@@ -68,6 +74,13 @@ class SupervisorConfig:
         faults are flagged only (non-finite commands still give zero).
     recover_after_s: the hold is released only after the faults have been absent
         this long (s, >= 0; 0: at the first fault-free sample).
+    rate_limit_across_shaft: with the shaft known (input ``d_ins_W``), the rate limit
+        acts on the command's part across the shaft, against the last command's part
+        across the CURRENT shaft, and the part along the shaft passes as the law gave
+        it (not in the paper; docs/lcm.md, "The RCM along the shaft"). False: on the
+        whole vector in the world frame; the limited command then has a part along
+        the shaft that the law did not ask for (the last command was across the
+        shaft of its own sample), and the RCM point walks along the shaft.
     """
 
     enabled: bool = True
@@ -78,6 +91,7 @@ class SupervisorConfig:
     max_dropout_s: float = 0.02
     hold_on_fault: bool = True
     recover_after_s: float = 0.1
+    rate_limit_across_shaft: bool = True
 
 
 def validate_supervisor_config(config: SupervisorConfig, where: str = "supervisor") -> None:
@@ -88,6 +102,7 @@ def validate_supervisor_config(config: SupervisorConfig, where: str = "superviso
         positive(f"{where}.{name}", getattr(config, name), allow_inf=True)
     nonneg(f"{where}.max_dropout_s", config.max_dropout_s, allow_inf=True)
     boolean(f"{where}.hold_on_fault", config.hold_on_fault)
+    boolean(f"{where}.rate_limit_across_shaft", config.rate_limit_across_shaft)
     nonneg(f"{where}.recover_after_s", config.recover_after_s)
 
 
@@ -173,6 +188,9 @@ class SafetySupervisor(LeafSystem):
 
         # Not stale, the last fault long enough ago, not holding.
         self._dv_max = float(p.max_rcm_acceleration) * self.period  # per sample
+        self._across_shaft = bool(p.rate_limit_across_shaft)
+        # Optional: the shaft x_ins - x_ee the command refers to (for the rate limit).
+        self.d_ins_input = self.DeclareVectorInputPort("d_ins_W", 3)
         initial = SupervisorState(stale_since=-1.0, last_fault=-self._recover, holding=0.0,
                                   last_command_k=-1.0, last_command_W=(0.0, 0.0, 0.0))
         #: Named state: field of SupervisorState -> DiscreteStateIndex.
@@ -193,10 +211,12 @@ class SafetySupervisor(LeafSystem):
         self.status_output = parts["status"]
 
     # -- logic ---------------------------------------------------------------
-    def supervise(self, k, state, v_WRcm, f_Rcm_W, f_Ins_W, sensor_status=(0.0, 0.0, 0.0), estimate_held=0.0):
+    def supervise(self, k, state, v_WRcm, f_Rcm_W, f_Ins_W, sensor_status=(0.0, 0.0, 0.0), estimate_held=0.0,
+                  d_W=None):
         """The rule, a pure function of the sample index k, the stored
         :class:`SupervisorState` and the inputs (sequences of floats: the law's RCM velocity
-        command, the estimated forces at the RCM and at the tip, world frame). Returns
+        command, the estimated forces at the RCM and at the tip, world frame; ``d_W`` the
+        shaft x_ins - x_ee the command refers to, or None). Returns
         ``(v_safe (3), hold, status (7), next SupervisorState)`` as lists/floats.
 
         The state is time-stamped (sample indices, not counters), so evaluating the
@@ -233,11 +253,20 @@ class SafetySupervisor(LeafSystem):
                 # time-stamped: no change when evaluated again at the sample
                 # that produced it).
                 allowed = self._dv_max * max(k - k_last, 0.0)
+                m = _unit(d_W) if self._across_shaft and d_W is not None else None
+                a = 0.0
+                if m is not None:  # across the current shaft; the law's part along it as given
+                    a = m[0] * v0 + m[1] * v1 + m[2] * v2
+                    v0, v1, v2 = v0 - a * m[0], v1 - a * m[1], v2 - a * m[2]
+                    c = m[0] * b0 + m[1] * b1 + m[2] * b2
+                    b0, b1, b2 = b0 - c * m[0], b1 - c * m[1], b2 - c * m[2]
                 d0, d1, d2 = v0 - b0, v1 - b1, v2 - b2
                 dn = math.hypot(d0, d1, d2)
                 if dn > allowed:
                     r = allowed / dn
                     v0, v1, v2 = b0 + r * d0, b1 + r * d1, b2 + r * d2
+                if m is not None:
+                    v0, v1, v2 = v0 + a * m[0], v1 + a * m[1], v2 + a * m[2]
             out = [v0, v1, v2]
             if math.hypot(v0, v1, v2) > self._vmax:
                 # Scale by the largest component first: no overflow for huge commands.
@@ -277,6 +306,7 @@ class SafetySupervisor(LeafSystem):
             self.f_ins_hat_input.Eval(context).tolist(),
             self._sensor_status(context),
             eh.Eval(context)[0] if eh.HasValue(context) else 0.0,
+            self.d_ins_input.Eval(context).tolist() if self.d_ins_input.HasValue(context) else None,
         )
         output.SetFromVector(v_safe + [hold] + status)
 

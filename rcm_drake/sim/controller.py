@@ -206,6 +206,7 @@ class RcmController(Diagram):
                 c(f_rcm_hat, sup.GetInputPort("f_rcm_hat_W"))
                 c(out("estimator", "f_ins_case2_W"), sup.GetInputPort("f_ins_hat_W"))
                 c(out("estimator", "estimate_held"), sup.GetInputPort("estimate_held"))
+                c(out("estimator", "d_ins_W"), sup.GetInputPort("d_ins_W"))  # the law's shaft
                 builder.ExportInput(sup.GetInputPort("sensor_status"), "sensor_status")
                 c(out("supervisor", "v_rcm_cmd_safe_W"), ik.GetInputPort("v_rcm_cmd_W"))
                 c(out("supervisor", "hold"), ik.GetInputPort("hold"))

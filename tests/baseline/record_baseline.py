@@ -7,7 +7,8 @@ Two baselines, read by tests/test_baseline.py:
   observer's first guess 500 N/m, 5 N s/m). Recorded on the commits named below with the
   defaults of then; re-recorded today it takes :data:`LEGACY_OVERRIDES`, which state
   those defaults explicitly (the paper's IK among them: the law's RCM velocity used as
-  given, ``ik.rcm_velocity_on_commanded_shaft=false``), so that the same code path is
+  given, ``ik.hold_rcm_along_shaft=false``, and its rate limit on the whole vector,
+  ``supervisor.rate_limit_across_shaft=false``), so that the same code path is
   compared:
       .venv/bin/python tests/baseline/record_baseline.py [NAME ...]
 - ``figures_measured.json`` (``--measured``): today's defaults (measured controller
@@ -41,7 +42,7 @@ MEASURED_DEFAULT_DURATION = 1.0
 #: The defaults the first baseline was recorded under, stated explicitly (for every
 #: file; the observer's only for the files whose law has one).
 LEGACY_OVERRIDES = ["controller_inputs.mode=ideal", "payload.source=model",
-                    "ik.rcm_velocity_on_commanded_shaft=false"]
+                    "ik.hold_rcm_along_shaft=false", "supervisor.rate_limit_across_shaft=false"]
 LEGACY_OBSERVER_OVERRIDES = ["law_settings.observer.K_env_initial=500.0",
                              "law_settings.observer.B_env_initial=5.0"]
 FILES = {False: "figures.json", True: "figures_measured.json"}
