@@ -96,7 +96,10 @@ class AugmentedJacobianIK(LeafSystem):
       ``v_rcm_cmd_W`` (3, m/s): RCM velocity command (admittance law, or the fixed-RCM
         law);
       ``hold`` (1, optional): a value >= 0.5 (or NaN) holds the command still, as
-        on bad input (the safety supervisor's order); unconnected means 0.
+        on bad input (the safety supervisor's order); unconnected means 0;
+      ``d_ins_law_W`` (3, m, optional): the shaft x_ins - x_ee the RCM command was
+        computed on (the estimator's, measured); with ``hold_rcm_along_shaft`` the
+        command is re-expressed on the IK's own shaft; unconnected: used as given.
     State (discrete, updated every ``period``), one group per meaning:
       ``command_state`` ``[q_cmd; qdot_cmd]`` (2n: the robot command, initially
       ``[q0; 0]``), ``eta_state`` (1, initially eta0), ``etadot_state`` (1, 0),

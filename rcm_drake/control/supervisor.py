@@ -133,6 +133,9 @@ class SafetySupervisor(LeafSystem):
       ``sensor_status`` (3, optional: zeros when neither connected nor fixed): the
         ``[stale, saturated, nonfinite]`` flags of ``FtSensorModel``;
       ``estimate_held`` (1, optional: zero when unconnected): the estimator's flag.
+      ``d_ins_W`` (3, m, optional): the shaft x_ins - x_ee the command refers to (for
+        the rate limit across it, ``rate_limit_across_shaft``); unconnected: the rate
+        limit acts on the whole vector.
     Outputs (direct feedthrough from the inputs and the state):
       ``v_rcm_cmd_safe_W`` (3, m/s): the command, scaled to ``max_rcm_speed`` if
         faster (same direction); zero while the adaptation is frozen, while holding,
