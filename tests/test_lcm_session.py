@@ -85,7 +85,7 @@ def test_latency_and_lost_messages_keep_the_loop_stable(tmp_path):
 
 def test_the_identified_servo_model_under_combined_faults():
     """The same faults with the default (identified) servo model: stable, no NaN, the
-    supervisor never holds, but the 0.45 mm target is NOT met (0.52 mm on this 4 s
+    supervisor never holds, but the 0.45 mm target is NOT met (0.55 mm on this 4 s
     run with the default lcm.predicted_settle_samples = 1, 0.60 mm with 3; docs/lcm.md,
     "What compounds", issue 21). A bound that catches a loop going unstable (10 mm and
     more) or frozen."""
