@@ -73,9 +73,7 @@ def test_lost_commands_leave_the_last_one_in_force():
     session, sig, events, _ = _run("lcm.faults.command.drop_rate=0.2")
     d = session.driver.counts
     assert d["commands_applied"] < session.controller.counts["commands"]
-    pc = sig["position_commanded"]
-    repeats = np.sum(np.all(pc[1:] == pc[:-1], axis=1) & np.any(sig["q_cmd"][1:] != sig["q_cmd"][:-1], axis=1))
-    assert repeats > 0  # the driver held the last command while the controller moved on
+    assert _held_periods(sig) > 0  # the driver held the last command while the controller moved on
 
 
 def _held_periods(sig):

@@ -23,7 +23,7 @@ from rcm_drake.control.ik import store_ik_step
 from rcm_drake.control.selector import SELECTION_LAYOUT, SELECTION_STORED
 from rcm_drake.control.supervisor import SUPERVISION_LAYOUT, SupervisorState, next_state
 from rcm_drake.core.checks import boolean
-from rcm_drake.core.per_step import declare_plant_context, plant_context, sample_index
+from rcm_drake.core.per_step import declare_plant_context, layout_slice, plant_context, sample_index
 from rcm_drake.core.tick_timing import controller_callback
 
 __all__ = ["AssemblyConfig", "validate_assembly_config", "FusedBlocks", "FRONT_LAYOUT", "BACK_LAYOUT"]
@@ -60,9 +60,7 @@ BACK_LAYOUT = dict(SUPERVISION_LAYOUT)
 
 _SEL = sum(ESTIMATE_LAYOUT.values())  # where the selection starts in ``front``
 _F = _SEL + sum(SELECTION_LAYOUT.values())  # f_rcm_hat_W
-#: Where the estimate's shaft d_ins_W (what the law reads) is in ``front``.
-_D_INS = sum(size for name, size in ESTIMATE_LAYOUT.items() if name != "d_ins_W"
-             and list(ESTIMATE_LAYOUT).index(name) < list(ESTIMATE_LAYOUT).index("d_ins_W"))
+_D_INS = layout_slice(FRONT_LAYOUT, "d_ins_W")  # the estimate's shaft, what the law reads
 
 
 def _initial(block, group: int) -> np.ndarray:
@@ -196,7 +194,7 @@ class FusedBlocks(LeafSystem):
         v_safe, hold, status, _ = self._sup.supervise(
             float(sample_index(context.get_time(), self.period)), self._supervisor_state(context),
             self.v_rcm_cmd_input.Eval(context).tolist(), front[_F:_F + 3], front[6:9],
-            self._sensor_status(context), front[_N_EST], front[_D_INS:_D_INS + 3])
+            self._sensor_status(context), front[_N_EST], front[_D_INS])
         return v_safe, hold, status
 
     def _calc_back(self, context, output):
@@ -243,5 +241,5 @@ class FusedBlocks(LeafSystem):
             result = ik.step(plant_context(self._ik_pc, context), q, eta, False, self.x_ins_desired_input.Eval(context).tolist(),
                              self.v_ins_desired_input.Eval(context).tolist()
                              if self.v_ins_desired_input.HasValue(context) else _ZERO3, v_cmd,
-                             front[_D_INS:_D_INS + 3])
+                             front[_D_INS])
         store_ik_step(self.ik_groups, discrete_state, result)

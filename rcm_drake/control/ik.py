@@ -268,8 +268,8 @@ class AugmentedJacobianIK(LeafSystem):
 
     def _solve_floats(self, plant_context, eta, p_WIns_desired, v_WIns_desired, v_WRcm_cmd, d_law=None):
         """eq. (16) on lists of floats at the context's q: ``([qdot; etadot] list,
-        sigma_min, J, xdot)``, the solution None when the task velocity is non-finite
-        or absurd. ``d_law``: the shaft v_WRcm_cmd refers to (see
+        sigma_min, J, xdot, p_WIns)`` (p_WIns: the tip at q), the solution None when the
+        task velocity is non-finite or absurd. ``d_law``: the shaft v_WRcm_cmd refers to (see
         IKConfig.hold_rcm_along_shaft), or None."""
         p_WEe, p_WIns = self._fk(plant_context)
         J, d = self._jacobian(plant_context, eta, p_WEe, p_WIns)
@@ -277,15 +277,13 @@ class AugmentedJacobianIK(LeafSystem):
             v_WRcm_cmd = rm.rcm_velocity_on_shaft(tuple(v_WRcm_cmd), tuple(d_law), d)
         xdot = self._task(p_WIns, p_WIns_desired, v_WIns_desired, v_WRcm_cmd)
         if not (all_finite(xdot) and max(map(abs, xdot)) < _ABSURD):  # overflow risk
-            return None, math.nan, J, xdot
-        p = self.config
-        # w = -gain (eta - eta0) e_{n+1} (equations.null_space_vector): only its
+            return None, math.nan, J, xdot, p_WIns
         p = self.config
         # w = -gain (eta - eta0) e_{n+1} (equations.null_space_vector): only its
         # last entry is non-zero, which redundancy_resolution_eta exploits.
         w_eta = -float(self.gains.null_space_gain) * (float(eta) - self.eta0)
         sol, smin = rm.redundancy_resolution_eta(J, xdot, w_eta, p.damping_threshold, p.max_damping)
-        return sol, smin, J, xdot
+        return sol, smin, J, xdot, p_WIns
 
     def solve(self, q, eta, x_ins_des, v_ins_des, v_rcm_cmd, d_law=None):
         """One IK step's velocity ``([qdot; etadot], sigma_min, J_total, xdot_cmd)`` at
@@ -294,7 +292,7 @@ class AugmentedJacobianIK(LeafSystem):
         plant_context = self._plant.CreateDefaultContext()
         self._plant.SetPositions(plant_context, self._robot, np.asarray(q, dtype=float))
         tl = lambda v: np.asarray(v, dtype=float).tolist()  # noqa: E731
-        sol, smin, J, xdot = self._solve_floats(plant_context, float(eta), tl(x_ins_des), tl(v_ins_des),
+        sol, smin, J, xdot, _ = self._solve_floats(plant_context, float(eta), tl(x_ins_des), tl(v_ins_des),
                                                 tl(v_rcm_cmd), None if d_law is None else tl(d_law))
         sol = np.full(self._n + 1, math.nan) if sol is None else np.array(sol)
         return sol, smin, J, np.array(xdot)
@@ -316,7 +314,8 @@ class AugmentedJacobianIK(LeafSystem):
         sol = None
         if not hold:
             if all_finite(p_WIns_desired) and all_finite(v_WRcm_cmd) and all_finite(v_WIns_desired):
-                sol, smin, J, _ = self._solve_floats(pc, eta, p_WIns_desired, v_WIns_desired, v_WRcm_cmd, d_law)
+                sol, smin, J, _, p_WIns = self._solve_floats(pc, eta, p_WIns_desired, v_WIns_desired,
+                                                             v_WRcm_cmd, d_law)
                 if sol is not None and not all_finite(sol):
                     sol = None  # e.g. an overflow in the solve
         if sol is None:  # hold the command: same q and eta, zero velocity; say so
@@ -341,11 +340,10 @@ class AugmentedJacobianIK(LeafSystem):
             # then moves the shaft back and, through eq. (16), eta with it: the RCM point
             # walks along the shaft. Undo it at once: the tip's FK at q_next against its
             # first-order prediction, its part along the shaft taken off eta.
-            p_WEe, p_WIns = self._fk(pc)
             v_tip = J[:3, :n] @ np.array(qdot)
+            d = J[3:, n]  # eq. (9)'s last column: x_ins - x_ee at q
             self._plant.SetPositions(pc, self._robot, q_next)
             _, p_WIns_next = self._fk(pc)
-            d = (p_WIns[0] - p_WEe[0], p_WIns[1] - p_WEe[1], p_WIns[2] - p_WEe[2])
             a = sum((p_WIns_next[k] - p_WIns[k] - dt * v_tip[k]) * d[k] for k in range(3)) / (
                 d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
             eta_next -= a

@@ -62,6 +62,16 @@ def declare_plant_context(system: LeafSystem, plant: MultibodyPlant, description
 plant_context = scratch
 
 
+def layout_slice(parts: dict, name: str) -> slice:
+    """Where the part ``name`` is in a packed vector of ``parts`` (name -> size, in order)."""
+    k = 0
+    for part, n in parts.items():
+        if part == name:
+            return slice(k, k + n)
+        k += n
+    raise KeyError(name)
+
+
 def declare_part_ports(system: LeafSystem, packed, parts: dict) -> dict:
     """Declare on ``system`` one vector output port per entry of ``parts`` (name ->
     size, in the order of the ``packed`` output port's layout), each a slice of
