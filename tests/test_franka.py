@@ -348,7 +348,10 @@ def test_ft_over_lcm_drives_the_controller_and_its_loss_stops_it(scenario, tmp_p
     assert relay.published >= 550
     sig = controller.signals()
     assert np.all(np.isfinite(sig["f_rcm_hat_W"])) and np.all(np.isfinite(sig["q_cmd"]))
-    assert np.all(sig["ft_wrench_S"][:, 5] > 10.0)  # the payload's weight, along S's z, came over LCM
+    # the payload's weight (about 15 N along S's z) came over LCM; a loaded machine's
+    # missed cycles shake the payload (once a sample fell under 10 N beside the suite)
+    fz = sig["ft_wrench_S"][:, 5]
+    assert np.all(np.isfinite(fz)) and 13.0 < np.median(fz) < 17.0 and np.mean(fz > 10.0) > 0.95
     assert np.all(np.isnan(sig["x_trocar_W"]))  # no ground truth on this path
 
 

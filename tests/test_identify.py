@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from rcm_drake.control.estimator import RcmForceEstimator
+from rcm_drake.control.estimator import RcmForceEstimator, tip_force_noise_covariance
 from rcm_drake.control.servo_model import load_servo_model
 from rcm_drake.plant.station import RcmStation
 from rcm_drake.scenario import DIAGRAMS_DIR, ScenarioError, load_scenario, station_config
@@ -16,6 +16,8 @@ from rcm_drake.sensing.payload_identification import (
     regressor,
     static_readings,
 )
+from rcm_drake.sensing.sensor_model import noise_std_from_scatter, reading_noise_std
+from rcm_drake.sim.controller import make_blocks
 from rcm_drake.sim.identification import identify_for_scenario
 
 NOISE = ["sensor.enabled=true", "sensor.noise_scale=1.0", "sensor.seed=1",
@@ -107,8 +109,6 @@ def test_the_estimator_uses_the_given_payload(setup):
 
 
 def test_identified_payload_reaches_the_controller(setup):
-    from rcm_drake.sim.controller import make_blocks
-
     s, station = setup
     assert s.payload.source == "identified"  # the default
     ident = load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml", overrides=NOISE + ["payload.source=identified"])
@@ -160,3 +160,40 @@ def test_cli_identify(tmp_path, capsys):
     assert data["servo"]["errors"]["delay_periods"] == 0 and len(data["servo"]["kp"]) == 7
     model = load_servo_model(tmp_path / "servo_model.yaml")  # the fitted model, for servo_model: FILE
     assert model.kp == data["servo"]["kp"] and model.kd == data["servo"]["kd"]
+
+
+def test_the_selector_assumes_the_noise_measured_at_rest(setup):
+    """The case selector's noise comes from readings taken at rest before the run
+    (the identification's, or the tare's), not from the noise the sensor's
+    configuration sets: measured, it is that noise up to its sampling error."""
+    s, station = setup
+    stated = reading_noise_std(s.sensor)
+    r = identify_for_scenario(s, station)
+    measured = np.asarray(r["budget"]["reading_scatter_measured"])
+    # 12 poses x 200 readings: within a few percent of the configured noise, not equal to it
+    np.testing.assert_allclose(measured, stated, rtol=0.06)
+    assert not np.allclose(measured, stated, rtol=1e-4)
+    one = identify_for_scenario(load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml",
+                                              overrides=NOISE + ["payload.samples_per_pose=1"]), station)
+    # one reading per pose: the fit's residual measures it (12 residuals per axis)
+    np.testing.assert_allclose(one["budget"]["reading_scatter_measured"], stated, rtol=0.5)
+
+    def selector_covariance(*extra):
+        blocks = make_blocks(load_scenario(DIAGRAMS_DIR / "breathing_iiwa.yaml", overrides=NOISE + list(extra)),
+                             station)
+        return blocks["selector"].tip_force_covariance_W, blocks["estimator"]
+
+    eta0 = s.instrument.eta0
+    cov, est = selector_covariance()  # the default: the identification's readings
+    np.testing.assert_allclose(
+        cov, tip_force_noise_covariance(est, station.q0, eta0, noise_std_from_scatter(measured, s.sensor)),
+        rtol=1e-12, atol=1e-15)
+    from_config = tip_force_noise_covariance(est, station.q0, eta0, stated)
+    np.testing.assert_allclose(np.diag(cov), np.diag(from_config), rtol=0.12)
+    assert not np.allclose(cov, from_config, rtol=1e-4)
+    cov, est = selector_covariance("payload.source=model", "estimator.tare_s=0.3")  # the tare's 300 readings
+    np.testing.assert_allclose(np.diag(cov), np.diag(tip_force_noise_covariance(est, station.q0, eta0, stated)),
+                               rtol=0.25)
+    assert not np.allclose(cov, tip_force_noise_covariance(est, station.q0, eta0, stated), rtol=1e-4)
+    cov, est = selector_covariance("payload.source=model", "estimator.tare_s=0")  # nothing read at rest
+    np.testing.assert_allclose(cov, tip_force_noise_covariance(est, station.q0, eta0, stated), rtol=1e-12)

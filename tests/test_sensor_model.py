@@ -21,6 +21,8 @@ from rcm_drake.sensing.sensor_model import (
     FtSensorModel,
     SensorConfig,
     lowpass_alpha,
+    noise_std_from_scatter,
+    reading_noise_std,
     sample_index,
 )
 
@@ -102,6 +104,25 @@ def test_noise_std_matches_noise_std_times_scale(scale):
     np.testing.assert_allclose(err.std(axis=0), expected, rtol=0.1)
     assert np.all(np.abs(err.mean(axis=0)) < 5 * expected / math.sqrt(n))
     assert not s.any()
+
+
+@pytest.mark.parametrize("scale", [3.0, 1.0, 0.0])
+def test_the_noise_a_controller_measures_at_rest_is_the_configured_one(scale):
+    """Readings of a constant wrench at rest (noise and the Gamma's quantisation):
+    their scatter, floored at resolution / sqrt(12), is the reading's error that
+    ``reading_noise_std`` states, within sampling error; without noise the readings
+    stand still and the floor is the whole of it; an ideal sensor's is its scatter."""
+    config = gamma(noise_scale=scale, seed=3)
+    y, _ = _run(FtSensorModel(config, T), TRUE, 2001)
+    measured = noise_std_from_scatter(y[1:].std(axis=0, ddof=1), config)
+    if scale == 0.0:
+        assert np.all(y[1:] == y[1])
+        np.testing.assert_array_equal(measured, RES / math.sqrt(12.0))
+    # 2000 readings: about 1.6 % standard error of a standard deviation
+    np.testing.assert_allclose(measured, reading_noise_std(config), rtol=0.07)
+    np.testing.assert_array_equal(noise_std_from_scatter(np.full(6, 0.01), SensorConfig()), np.full(6, 0.01))
+    with pytest.raises(ValueError, match="scatter_std_S"):
+        noise_std_from_scatter([0.1, 0.1, 0.1, -0.1, 0.1, 0.1], config)
 
 
 def test_noise_scale_scales_one_realisation_and_zero_disables():

@@ -10,8 +10,9 @@ rest; g_S = R_WS^T g is gravity in S at that pose):
 
 linear in theta = [m, m c (3), b_tau (3), b_f (3)]. Each pose gives 6 rows; the
 rows are weighted by the standard deviation of the pose's averaged reading
-(sigma_axis / sqrt(samples)), so Cov(theta) = (A^T W A)^-1 is the noise's
-prediction of the parameter errors; c = (m c) / m with its covariance propagated
+(sigma_axis / sqrt(samples), sigma_axis the readings' measured scatter about their
+pose's mean, not the noise the sensor's configuration sets), so Cov(theta) =
+(A^T W A)^-1 is the noise's prediction of the parameter errors; c = (m c) / m with its covariance propagated
 to first order. At least 4 poses with gravity in 3 independent directions of S
 make theta identifiable (12 by default).
 
@@ -31,7 +32,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem
+from pydrake.common import RandomGenerator
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import LogVectorOutput
 
 from rcm_drake.core.checks import integer, one_of
 from rcm_drake.core.per_step import sample_index
@@ -40,10 +44,10 @@ from rcm_drake.sensing.inertia_identification import (
     InertiaExcitationConfig,
     validate_inertia_excitation_config,
 )
-from rcm_drake.sensing.sensor_model import FtSensorModel
+from rcm_drake.sensing.sensor_model import FtSensorModel, noise_std_from_scatter
 
 __all__ = ["PayloadConfig", "validate_payload_config", "PayloadEstimate", "identify_payload",
-           "identification_poses", "static_readings", "sensed_means",
+           "identification_poses", "static_readings", "sensed_means", "residual_scatter",
            "estimator_payload_params", "SOURCES"]
 
 SOURCES = ("model", "identified")
@@ -84,7 +88,8 @@ class PayloadEstimate:
     """Least-squares result. ``bias`` is [b_tau; b_f] (6, S); ``cov`` the 10 x 10
     covariance of theta = [m, m c, b_tau, b_f]; ``sigma_*`` one standard
     deviation; ``chi2_per_dof`` the weighted residual (about 1 when the noise
-    model fits)."""
+    model fits); ``reading_std`` (6) the readings' measured scatter at rest
+    (:func:`sensed_means`; zeros when not measured)."""
 
     mass_kg: float
     com_S: np.ndarray
@@ -96,6 +101,7 @@ class PayloadEstimate:
     chi2_per_dof: float
     n_poses: int
     condition_number: float
+    reading_std: np.ndarray = field(default_factory=lambda: np.zeros(6))
 
 
 def _skew(v):
@@ -147,6 +153,19 @@ def identify_payload(g_S_list, readings, sigma) -> PayloadEstimate:
         sigma_mass_kg=float(math.sqrt(cov[0, 0])), sigma_com_S=np.sqrt(np.diag(cov_c)),
         sigma_bias=np.sqrt(np.diag(cov)[4:10]), chi2_per_dof=float(r @ r / dof) if dof > 0 else float("nan"),
         n_poses=int(g.shape[0]), condition_number=float(np.linalg.cond(Aw)))
+
+
+def residual_scatter(g_S_list, readings, estimate: PayloadEstimate) -> np.ndarray:
+    """The readings' noise per axis (6) as the fit's residual shows it: the rms of
+    each axis's residual over the poses, scaled by rows / (rows - parameters) (the
+    noise measured when each pose has a single reading)."""
+    g = np.asarray(g_S_list, float).reshape(-1, 3)
+    y = np.asarray(readings, float).reshape(-1, 6)
+    theta = np.concatenate([[estimate.mass_kg], estimate.mass_kg * np.asarray(estimate.com_S),
+                            np.asarray(estimate.bias)])
+    r = np.array([yi - regressor(gi) @ theta for gi, yi in zip(g, y)])
+    rows = r.size
+    return np.sqrt(np.mean(r**2, axis=0) * rows / (rows - theta.size))
 
 
 def identification_poses(q0, lower, upper, n: int = MAX_POSES) -> list:
@@ -220,13 +239,11 @@ def sensed_means(true_readings, sensor_params, samples: int, period: float, seed
     ``period``, averaged; no scheduled faults. The sensor model runs in a Simulator
     (its noise is Drake's RandomSource, drawn from ``seed``), fed pose after pose;
     the readings from t = period on (those with noise). Returns (means (P x 6),
-    sigma of a mean (6))."""
-    from pydrake.common import RandomGenerator
-    from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import LogVectorOutput
-
-
+    sigma of a mean (6), scatter (6)): ``scatter`` is the readings' standard
+    deviation about their pose's mean, pooled over the poses (what the sensor shows
+    of its noise; zeros for one sample per pose), and ``sigma`` follows from it
+    (:func:`~rcm_drake.sensing.sensor_model.noise_std_from_scatter` over the samples),
+    not from the noise the configuration sets."""
     params = dataclasses.replace(sensor_params, dropouts=[], nonfinite_bursts=[], seed=seed)
     true_readings = np.asarray(true_readings, dtype=float)
     P = len(true_readings)
@@ -239,14 +256,14 @@ def sensed_means(true_readings, sensor_params, samples: int, period: float, seed
     simulator = Simulator(diagram)
     diagram.SetRandomContext(simulator.get_mutable_context(), RandomGenerator(int(seed)))
     simulator.AdvanceTo(P * samples * period)
-    log = logger.FindLog(simulator.get_context()).data().T[1:P * samples + 1]
-    means = log.reshape(P, samples, 6).mean(axis=1)
-    std = np.asarray(params.noise_std, float) * params.noise_scale if params.enabled else np.zeros(6)
-    res = np.asarray(params.resolution, float) if params.enabled else np.zeros(6)
-    # Each mean's standard deviation: the noise over the samples, and a floor for the
-    # quantisation (uniform, res / sqrt(12)) and the numerics.
-    sigma = np.sqrt(std**2 / samples + res**2 / 12.0 / max(samples, 1)) + 1e-9
-    return means, sigma
+    log = logger.FindLog(simulator.get_context()).data().T[1:P * samples + 1].reshape(P, samples, 6)
+    means = log.mean(axis=1)
+    scatter = (np.sqrt(np.mean(np.var(log, axis=1, ddof=1), axis=0)) if samples > 1
+               else np.zeros(6))
+    # Each mean's standard deviation: the measured noise (floored at the
+    # quantisation) over the samples, and a floor for the numerics.
+    sigma = noise_std_from_scatter(scatter, params) / math.sqrt(samples) + 1e-9
+    return means, sigma, scatter
 
 
 def estimator_payload_params(estimate: PayloadEstimate) -> dict:

@@ -49,6 +49,7 @@ __all__ = [
     "lowpass_alpha",
     "sample_index",
     "reading_noise_std",
+    "noise_std_from_scatter",
 ]
 
 #: Layout of the ``sensor_status`` output.
@@ -353,6 +354,22 @@ def reading_noise_std(config: SensorConfig) -> np.ndarray:
     std = _six(config, "noise_std") * float(config.noise_scale)
     res = _six(config, "resolution")
     return np.sqrt(std ** 2 + res ** 2 / 12.0)
+
+
+def noise_std_from_scatter(scatter_std_S, config: SensorConfig) -> np.ndarray:
+    """Standard deviation (6, ``[torque; force]`` in S) of the reading's error per
+    sample as a controller takes it from readings it recorded at rest: their measured
+    scatter ``scatter_std_S`` (the standard deviation about each rest pose's mean),
+    floored per axis at the quantisation's ``resolution / sqrt(12)`` (the datasheet's
+    resolution, not the noise: below it a reading at rest stands still, and moves by
+    it once the force does); the scatter itself for an ideal sensor (``enabled``
+    false: zero). The noise level the configuration sets is not read."""
+    std = np.asarray(scatter_std_S, dtype=float).reshape(6)
+    if not np.all(np.isfinite(std)) or np.any(std < 0):
+        raise ValueError(f"scatter_std_S = {std.tolist()}: allowed: six finite numbers >= 0")
+    if not config.enabled:
+        return std.copy()
+    return np.maximum(std, _six(config, "resolution") / math.sqrt(12.0))
 
 
 def lowpass_alpha(cutoff_hz: float, period: float) -> float:

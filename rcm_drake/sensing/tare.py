@@ -25,8 +25,10 @@ def expected_rest_reading(mass, p_S_Scm, R_WS, gravity=(0.0, 0.0, -9.81)):
 
 
 def startup_tare(station, sensor_config, tare_s: float, period: float,
-                 payload_mass: float, p_S_Scm) -> np.ndarray:
-    """The offset (6) to subtract from the sensor's readings.
+                 payload_mass: float, p_S_Scm) -> tuple:
+    """``(offset, scatter_std)``: the offset (6) to subtract from the sensor's
+    readings, and the readings' standard deviation about their mean (6, the noise
+    as the sensor shows it at rest; ddof 1, zeros for a single reading).
 
     The station is put at its start state (robot at rest at q0, trocar
     centred, no scripted force); its true F/T reading there comes from the
@@ -64,4 +66,5 @@ def startup_tare(station, sensor_config, tare_s: float, period: float,
     mean = np.mean(readings, axis=0)
     if not np.all(np.isfinite(mean)):
         raise ValueError("estimator.tare_s: the sensor gave non-finite readings at rest")
-    return mean - expected
+    scatter = np.std(readings, axis=0, ddof=1) if n > 1 else np.zeros(6)
+    return mean - expected, scatter

@@ -26,7 +26,7 @@ from rcm_drake.plant import names
 from rcm_drake.plant.station import RcmStation
 from rcm_drake.scenario import Scenario
 from rcm_drake.sensing.payload_identification import estimator_payload_params
-from rcm_drake.sensing.sensor_model import ForceLowPass, reading_noise_std
+from rcm_drake.sensing.sensor_model import ForceLowPass, noise_std_from_scatter, reading_noise_std
 from rcm_drake.sensing.tare import startup_tare
 from rcm_drake.sim.identification import identify, inertia_for
 
@@ -42,10 +42,14 @@ def make_blocks(scenario: Scenario, station: RcmStation) -> dict:
     blocks = {}
     tare = np.zeros(6)
     payload = {}
+    # The reading's noise as the sensor showed it at rest before the run (the
+    # identification's or the tare's readings), for the selector's test.
+    scatter = None
     if s.payload.source == "identified":  # identification before the loop; its bias is the tare
         static = identify(s.payload, s.sensor, period, station)[0]
         payload = estimator_payload_params(static)
         tare = np.asarray(payload.pop("tare"))
+        scatter = static.reading_std
         if s.payload.inertia.source == "identified":
             payload["payload_inertia_cm_S"] = inertia_for(s.payload, s.sensor, s.controller_inputs, period,
                                                           station, static)
@@ -53,15 +57,18 @@ def make_blocks(scenario: Scenario, station: RcmStation) -> dict:
         pc = plant.CreateDefaultContext()
         M = plant.CalcSpatialInertia(pc, plant.GetFrameByName(names.SENSOR_FRAME),
                                      payload_body_indices(plant))
-        tare = startup_tare(station, s.sensor, s.estimator.tare_s, period,
-                            M.get_mass(), M.get_com())
+        tare, scatter = startup_tare(station, s.sensor, s.estimator.tare_s, period,
+                                     M.get_mass(), M.get_com())
     blocks["estimator"] = est = RcmForceEstimator(plant, robot, s.estimator, period=period, tare=tare, **payload)
-    # The selector's test assumes the tip-force estimate's noise that the sensor's
-    # configuration implies, propagated through the estimator at the start pose.
+    # The selector's test assumes that noise (floored at the quantisation),
+    # propagated through the estimator at the start pose; with nothing measured
+    # at rest (payload.source: model without a tare) the configuration's noise.
+    reading_std = (reading_noise_std(s.sensor) if scatter is None
+                   else noise_std_from_scatter(scatter, s.sensor))
     eta0 = s.instrument.eta0
     blocks["selector"] = GammaCaseSelector(
         s.selector, period=period, min_lateral_force_N=s.estimator.min_lateral_force_N,
-        tip_force_covariance_W=tip_force_noise_covariance(est, station.q0, eta0, reading_noise_std(s.sensor)),
+        tip_force_covariance_W=tip_force_noise_covariance(est, station.q0, eta0, reading_std),
         eta0=eta0, d_ins0_W=est.estimate_at_rest(station.q0, tare, eta0)["d_ins_W"])
     if s.filter.cutoff_hz > 0 and math.isfinite(s.filter.cutoff_hz):
         blocks["filter"] = ForceLowPass(s.filter.cutoff_hz, period=period)

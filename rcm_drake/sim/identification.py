@@ -41,10 +41,11 @@ from rcm_drake.sensing.payload_identification import (
     estimator_payload_params,
     identification_poses,
     identify_payload,
+    residual_scatter,
     sensed_means,
     static_readings,
 )
-from rcm_drake.sensing.sensor_model import FtSensorModel, SensorConfig, reading_noise_std
+from rcm_drake.sensing.sensor_model import FtSensorModel, SensorConfig, noise_std_from_scatter
 
 __all__ = ["identify", "identify_for_scenario", "true_payload", "true_inertia_cm_S",
            "inertia_identification_data", "identify_inertia", "inertia_for", "report_text", "report_dict",
@@ -140,7 +141,7 @@ def identify_inertia(payload: PayloadConfig, sensor: SensorConfig, inputs: Contr
     g_S = np.einsum("kji,j->ki", R_WS, np.array([0.0, 0.0, -9.81]))
     # one smoothed sample's noise: the reading's, reduced by the smoothing's gain
     window_gain = math.sqrt(float(np.sum(savitzky_golay_coefficients(window, 0, period) ** 2)))
-    sigma = np.maximum(reading_noise_std(sensor)[:3] * window_gain, 1e-6)
+    sigma = np.maximum(noise_std_from_scatter(static.reading_std, sensor)[:3] * window_gain, 1e-6)
     est = fit_rotational_inertia(omega, alpha, a, g_S, tau[keep], static.mass_kg, static.com_S, sigma)
     if not est.physically_valid:
         raise ScenarioError(
@@ -161,7 +162,8 @@ def inertia_for(payload: PayloadConfig, sensor: SensorConfig, inputs: Controller
     estimator uses (:func:`identify_inertia`, once per set-up and process: the run is
     deterministic, its noise drawn from its seed)."""
     key = (yaml_dump_typed(station.config), yaml_dump_typed(payload), yaml_dump_typed(sensor),
-           yaml_dump_typed(inputs), float(period), static.mass_kg, tuple(static.com_S), tuple(static.bias))
+           yaml_dump_typed(inputs), float(period), static.mass_kg, tuple(static.com_S), tuple(static.bias),
+           tuple(static.reading_std))
     if key not in _INERTIA:
         _INERTIA[key] = identify_inertia(payload, sensor, inputs, period, station, static).I_cm_S
     return _INERTIA[key].copy()
@@ -177,9 +179,13 @@ def identify(payload: PayloadConfig, sensor: SensorConfig, period: float, statio
     upper = plant.GetPositionsFromArray(robot, plant.GetPositionUpperLimits())
     poses = identification_poses(station.q0, lower, upper, payload.n_poses)
     g_S, true_readings, _ = static_readings(station, poses)
-    means, sigma = sensed_means(true_readings, sensor, payload.samples_per_pose,
-                                period, sensor.seed + payload.seed_offset)
-    return identify_payload(g_S, means, sigma), poses
+    means, sigma, scatter = sensed_means(true_readings, sensor, payload.samples_per_pose,
+                                         period, sensor.seed + payload.seed_offset)
+    est = identify_payload(g_S, means, sigma)
+    if payload.samples_per_pose == 1:  # no scatter within a pose: the fit's residual shows the noise
+        scatter = residual_scatter(g_S, means, est)
+        est = identify_payload(g_S, means, noise_std_from_scatter(scatter, sensor) + 1e-9)
+    return dataclasses.replace(est, reading_std=scatter), poses
 
 
 def identify_for_scenario(scenario, station=None) -> dict:
@@ -201,7 +207,8 @@ def identify_for_scenario(scenario, station=None) -> dict:
                   bias_force_N=float(np.linalg.norm(est.bias[3:] - b_true[3:])))
     noise = (np.asarray(s.sensor.noise_std, float) * s.sensor.noise_scale).tolist() if s.sensor.enabled else [0.0] * 6
     budget = dict(
-        noise_std_per_reading=noise, samples_per_pose=s.payload.samples_per_pose,
+        noise_std_per_reading=noise, reading_scatter_measured=est.reading_std.tolist(),
+        samples_per_pose=s.payload.samples_per_pose,
         sigma_mass_rel=est.sigma_mass_kg / m_true, sigma_com_mm=(1e3 * est.sigma_com_S).tolist(),
         sigma_bias=est.sigma_bias.tolist(), chi2_per_dof=est.chi2_per_dof,
         condition_number=est.condition_number,

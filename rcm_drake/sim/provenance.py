@@ -107,7 +107,9 @@ def controller_inputs_record(scenario, law=None, truth_channel: str | None = Non
         where = f" (over LCM from {truth_channel})" if truth_channel else ""
         ideal.append("true joint state and accelerations (controller_inputs.mode: ideal)" + where)
     if s.payload.source == "model":
-        ideal.append("the simulated payload exactly (payload.source: model)")
+        ideal.append("the simulated payload exactly (payload.source: model)"
+                     + ("" if s.estimator.tare_s > 0 else
+                        "; the case selector assumes the sensor configuration's noise (nothing read at rest)"))
     elif s.payload.inertia.source == "model":
         ideal.append("the simulated payload's rotational inertia (payload.inertia.source: model)")
     if not s.sensor.enabled:
