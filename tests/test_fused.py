@@ -28,6 +28,9 @@ RUNS = {
     # NaN readings for 50 ms: the estimate held, the supervisor holding, the IK held
     "nonfinite_burst": ("fault_nonfinite_burst", ["sensor.nonfinite_bursts=[{start_s: 0.3, duration_s: 0.05}]"]),
     "dropout": ("fault_sensor_dropout", ["sensor.dropouts=[{start_s: 0.3, duration_s: 0.2}]"]),
+    # a tip contact: case 2, and the low-pass's case-2 cutoff (CaseLowPass in the blocks)
+    "tip_contact": ("compare_sine", ["external_forces=[{at: tip, force_W: [0.0, 2.0, 0.0], start_s: 0.2, "
+                                     "end_s: 0.5, ramp_s: 0.05}]"]),
     # the optional blocks left out: no low-pass, no supervisor
     "no_filter_no_supervisor": ("compare_sine", ["filter.cutoff_hz=0", "supervisor.enabled=false"]),
 }
@@ -40,7 +43,10 @@ def _logs(name, overrides, fused, duration):
     context, _ = simulate(loop)
     controller = loop.diagram.GetSubsystemByName("rcm_controller")
     assert controller.fused is fused and (controller.core is not None) is fused
-    return {key: log.FindLog(context).data().copy() for key, log in loop.loggers.items()}
+    logs = {key: log.FindLog(context).data().copy() for key, log in loop.loggers.items()}
+    lowpass = controller.blocks.get("filter")
+    logs["_cutoffs_hz"] = None if lowpass is None else (lowpass.cutoff_hz, getattr(lowpass, "case2_cutoff_hz", None))
+    return logs
 
 
 @pytest.mark.parametrize("run", list(RUNS))
@@ -52,12 +58,16 @@ def test_fused_controller_logs_what_the_block_diagram_logs(run):
     assert set(fused) == set(blocks)
     for key, value in blocks.items():
         np.testing.assert_array_equal(fused[key], value, err_msg=key)
+    cutoffs = blocks.pop("_cutoffs_hz")
     assert np.linalg.norm(blocks["f_port_W"], axis=0).max() > 0.01  # the moving wall pushed the shaft
     if run == "nonfinite_burst":
         assert blocks["estimate_held"].max() == 1.0 and blocks["supervisor_status"][6].max() == 1.0
         assert np.all(np.isfinite(blocks["robot_desired_state"]))
     if run == "dropout":
         assert blocks["sensor_status"][0].max() == 1.0
+    if run == "tip_contact":
+        assert blocks["case"].max() == 2.0 and blocks["case"][0, -1] == 1.0  # in case 2, and back
+        assert cutoffs[0] == 20.0 and 4.0 < cutoffs[1] < 10.0  # the case-2 cutoff (noise matched)
 
 
 def _controllers():

@@ -111,7 +111,8 @@ def test_the_noise_a_controller_measures_at_rest_is_the_configured_one(scale):
     """Readings of a constant wrench at rest (noise and the Gamma's quantisation):
     their scatter, floored at resolution / sqrt(12), is the reading's error that
     ``reading_noise_std`` states, within sampling error; without noise the readings
-    stand still and the floor is the whole of it; an ideal sensor's is its scatter."""
+    stand still and the floor is the whole of it; an ideal sensor has none (its
+    scatter is round-off)."""
     config = gamma(noise_scale=scale, seed=3)
     y, _ = _run(FtSensorModel(config, T), TRUE, 2001)
     measured = noise_std_from_scatter(y[1:].std(axis=0, ddof=1), config)
@@ -120,7 +121,7 @@ def test_the_noise_a_controller_measures_at_rest_is_the_configured_one(scale):
         np.testing.assert_array_equal(measured, RES / math.sqrt(12.0))
     # 2000 readings: about 1.6 % standard error of a standard deviation
     np.testing.assert_allclose(measured, reading_noise_std(config), rtol=0.07)
-    np.testing.assert_array_equal(noise_std_from_scatter(np.full(6, 0.01), SensorConfig()), np.full(6, 0.01))
+    np.testing.assert_array_equal(noise_std_from_scatter(np.full(6, 1e-14), SensorConfig()), np.zeros(6))
     with pytest.raises(ValueError, match="scatter_std_S"):
         noise_std_from_scatter([0.1, 0.1, 0.1, -0.1, 0.1, 0.1], config)
 

@@ -24,7 +24,7 @@ from rcm_drake.plant import names
 
 __all__ = ["EstimatorConfig", "validate_estimator_config", "RcmForceEstimator", "ESTIMATE_PARTS",
            "ESTIMATE_LAYOUT", "ESTIMATE_SIZE", "payload_body_indices", "robot_velocity_columns",
-           "tip_force_noise_covariance", "held_estimate"]
+           "estimate_noise_covariance", "tip_force_noise_covariance", "held_estimate"]
 
 #: The estimate, part by part: output port name -> size. Each part is an output
 #: port and a discrete-state group (its last finite value).
@@ -403,17 +403,23 @@ class RcmForceEstimator(LeafSystem):
             raise ValueError("the estimate is not finite at this pose / eta")
         return {name: np.array(out[sl]) for name, sl in _part_slices().items()}
 
-    def tip_force_sensitivity(self, q, eta) -> np.ndarray:
-        """``M = d f_ins_case2_W / d reading`` (3 x 6) at rest at ``q`` and ``eta``: the
-        case-2 tip-force estimate is linear in the reading (at a given pose), so
-        the columns are the estimate's changes for unit changes of each axis."""
-        base = self.estimate_at_rest(q, self._tare, eta)["f_ins_case2_W"]
+    def estimate_sensitivity(self, q, eta, part: str = "f_ins_case2_W") -> np.ndarray:
+        """``M = d part / d reading`` (3 x 6) at rest at ``q`` and ``eta``, ``part`` one
+        of the estimate's force outputs (``f_ins_case2_W``, ``f_rcm_case1_W``,
+        ``f_rcm_case2_W``): each is linear in the reading at a given pose, so the
+        columns are its changes for unit changes of each axis."""
+        base = self.estimate_at_rest(q, self._tare, eta)[part]
         M = np.empty((3, 6))
         for j in range(6):
             r = self._tare.copy()
             r[j] += 1.0
-            M[:, j] = self.estimate_at_rest(q, r, eta)["f_ins_case2_W"] - base
+            M[:, j] = self.estimate_at_rest(q, r, eta)[part] - base
         return M
+
+    def tip_force_sensitivity(self, q, eta) -> np.ndarray:
+        """``d f_ins_case2_W / d reading`` (3 x 6): :meth:`estimate_sensitivity` of the
+        case-2 tip-force estimate."""
+        return self.estimate_sensitivity(q, eta, "f_ins_case2_W")
 
     def estimate_values(self, pc, r, x, vdot, eta):
         """The estimate (list of _N floats, the parts of ESTIMATE_PARTS in order)
@@ -483,16 +489,22 @@ class RcmForceEstimator(LeafSystem):
                 discrete_state.set_value(group, estimate[sl])
 
 
-def tip_force_noise_covariance(estimator: RcmForceEstimator, q, eta, reading_std_S) -> np.ndarray:
-    """Covariance (3 x 3, N^2, world) of the case-2 tip-force estimate
-    ``f_ins_case2_W`` from independent reading errors of standard deviation
-    ``reading_std_S`` (6, ``[torque; force]`` in S, e.g.
-    rcm_drake.sensing.sensor_model.reading_noise_std), at rest at ``q`` and ``eta``:
-    ``M diag(std^2) M^T`` with M the estimator's sensitivity
-    (:meth:`RcmForceEstimator.tip_force_sensitivity`)."""
-    M = estimator.tip_force_sensitivity(q, eta)
+def estimate_noise_covariance(estimator: RcmForceEstimator, q, eta, reading_std_S,
+                              part: str = "f_ins_case2_W") -> np.ndarray:
+    """Covariance (3 x 3, N^2, world) of the estimate's ``part`` (a force output) from
+    independent reading errors of standard deviation ``reading_std_S`` (6, ``[torque;
+    force]`` in S), at rest at ``q`` and ``eta``: ``M diag(std^2) M^T`` with M
+    :meth:`RcmForceEstimator.estimate_sensitivity`."""
+    M = estimator.estimate_sensitivity(q, eta, part)
     std = np.asarray(reading_std_S, dtype=float).reshape(6)
     return (M * std ** 2) @ M.T
+
+
+def tip_force_noise_covariance(estimator: RcmForceEstimator, q, eta, reading_std_S) -> np.ndarray:
+    """Covariance (3 x 3, N^2, world) of the case-2 tip-force estimate
+    ``f_ins_case2_W`` (:func:`estimate_noise_covariance`; ``reading_std_S`` e.g. the
+    noise measured at rest, rcm_drake.sensing.sensor_model.noise_std_from_scatter)."""
+    return estimate_noise_covariance(estimator, q, eta, reading_std_S, "f_ins_case2_W")
 
 
 def held_estimate(estimate, held) -> list:

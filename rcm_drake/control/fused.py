@@ -63,10 +63,6 @@ _F = _SEL + sum(SELECTION_LAYOUT.values())  # f_rcm_hat_W
 _D_INS = layout_slice(FRONT_LAYOUT, "d_ins_W")  # the estimate's shaft, what the law reads
 
 
-def _initial(block, group: int) -> np.ndarray:
-    return block.CreateDefaultContext().get_discrete_state(group).value().copy()
-
-
 class FusedBlocks(LeafSystem):
     """The estimator, selector, [low-pass,] [supervisor,] IK of ``blocks`` (the dict
     of :func:`rcm_drake.sim.controller.make_blocks`, law excluded) as one system.
@@ -101,6 +97,7 @@ class FusedBlocks(LeafSystem):
             if getattr(block, "period", period) != period:
                 raise ValueError(f"blocks[{key!r}].period = {block.period}: all blocks need the IK's {period}")
         self._alpha = None if lowpass is None or lowpass.passthrough else lowpass.alpha
+        self._alpha_case2 = None if self._alpha is None else lowpass.alpha_case2  # the gain in case 2
         self._test = sel._test
         n = ik._n
 
@@ -127,7 +124,7 @@ class FusedBlocks(LeafSystem):
             sigma_min_state=ik_context.get_discrete_state(ik.sigma_min_state).value(),
             held_state=ik_context.get_discrete_state(ik.held_state).value())
         if self._alpha is not None:
-            groups["filter"] = _initial(lowpass.GetSubsystemByName("lowpass"), 0)
+            groups["filter"] = np.array(lowpass.initial, dtype=float)
         if sup:
             state = sup.get_state(sup.CreateDefaultContext())
             groups["supervisor"] = np.array(list(state[:4]) + list(state.last_command_W))
@@ -178,8 +175,8 @@ class FusedBlocks(LeafSystem):
         u = selection[0:3]
         if self._alpha is None:
             front += u
-        else:  # the low-pass, as Drake's LinearSystem computes y = C x + D u
-            a = self._alpha
+        else:  # the low-pass, as Drake's LinearSystem (or CaseLowPass) computes y = C x + D u
+            a = self._alpha_case2 if selection[3] == 2.0 else self._alpha
             b = 1.0 - a
             x0, x1, x2 = xd.get_value(g["filter"]).tolist()
             front += (b * x0 + a * u[0], b * x1 + a * u[1], b * x2 + a * u[2])

@@ -144,7 +144,9 @@ def describe_scenario(s: Scenario) -> list[str]:
     if _get(s, "estimator.tare_s"):
         extras.append(f"start-up tare over {_num(s.estimator.tare_s)} s")
     if _get(s, "filter.cutoff_hz") and math.isfinite(s.filter.cutoff_hz):
-        extras.append(f"{_num(s.filter.cutoff_hz)} Hz low-pass on the RCM force estimate")
+        extras.append(f"{_num(s.filter.cutoff_hz)} Hz low-pass on the RCM force estimate"
+                      + (" (lower in case 2, to the case-1 noise)" if s.filter.case2_noise_matched
+                         and _get(s, "sensor.enabled") else ""))
     if _get(s, "selector.dwell_s"):
         extras.append(f"{_num(1e3 * s.selector.dwell_s)} ms dwell on the paper's case criterion")
     if _get(s, "selector.tip_force_test"):

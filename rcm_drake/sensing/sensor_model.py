@@ -166,15 +166,20 @@ def _intervals(p, name, period):
 class FilterConfig:
     """The first-order low-pass on the RCM force estimate before the RCM law (and the
     supervisor), :class:`ForceLowPass` (scenario key ``filter``). cutoff_hz (>= 0): 0 or
-    .inf: no filter."""
+    .inf: no filter. ``case2_noise_matched`` (true): in case 2 the cutoff is lowered so
+    that the filtered case-2 estimate keeps the case-1 estimate's noise
+    (rcm_drake.control.force_filter; the same cutoff with an ideal sensor); false: one
+    cutoff in both cases."""
 
     cutoff_hz: float = 0.0
+    case2_noise_matched: bool = True
 
 
 def validate_filter_config(config: FilterConfig, where: str = "filter") -> None:
     """Raise ScenarioError naming ``where.cutoff_hz`` and the allowed values."""
     if not (is_number(config.cutoff_hz) and config.cutoff_hz >= 0):
         bad(f"{where}.cutoff_hz", config.cutoff_hz, "a number >= 0 (0 or .inf: no filter)")
+    boolean(f"{where}.case2_noise_matched", config.case2_noise_matched)
 
 
 _NAN6 = [math.nan] * 6
@@ -362,13 +367,14 @@ def noise_std_from_scatter(scatter_std_S, config: SensorConfig) -> np.ndarray:
     scatter ``scatter_std_S`` (the standard deviation about each rest pose's mean),
     floored per axis at the quantisation's ``resolution / sqrt(12)`` (the datasheet's
     resolution, not the noise: below it a reading at rest stands still, and moves by
-    it once the force does); the scatter itself for an ideal sensor (``enabled``
-    false: zero). The noise level the configuration sets is not read."""
+    it once the force does); zeros for an ideal sensor (``enabled`` false: its
+    readings are the true wrench, their scatter round-off). The noise level the
+    configuration sets is not read."""
     std = np.asarray(scatter_std_S, dtype=float).reshape(6)
     if not np.all(np.isfinite(std)) or np.any(std < 0):
         raise ValueError(f"scatter_std_S = {std.tolist()}: allowed: six finite numbers >= 0")
     if not config.enabled:
-        return std.copy()
+        return np.zeros(6)
     return np.maximum(std, _six(config, "resolution") / math.sqrt(12.0))
 
 
@@ -414,6 +420,9 @@ class ForceLowPass(Diagram):
         y0 = np.zeros(n) if initial is None else np.asarray(initial, dtype=float).reshape(-1)
         if y0.shape != (n,) or not np.all(np.isfinite(y0)):
             raise ValueError(f"initial must be {n} finite numbers, got {initial!r}")
+        self.initial = y0
+        #: One cutoff in both cases (rcm_drake.control.force_filter.CaseLowPass has two).
+        self.alpha_case2 = a
         builder = DiagramBuilder()
         if self.passthrough:
             system = builder.AddNamedSystem("pass_through", PassThrough(n))

@@ -12,9 +12,11 @@ from pydrake.systems.primitives import Demultiplexer
 from rcm_drake.control.estimator import (
     ESTIMATE_LAYOUT,
     RcmForceEstimator,
+    estimate_noise_covariance,
     payload_body_indices,
     tip_force_noise_covariance,
 )
+from rcm_drake.control.force_filter import CaseLowPass, case2_cutoff_hz, lateral_variance
 from rcm_drake.control.fused import BACK_LAYOUT, FRONT_LAYOUT, FusedBlocks
 from rcm_drake.control.ik import AugmentedJacobianIK
 from rcm_drake.control.laws.interface import LAW_INPUTS, LAW_OUTPUT, logged_outputs
@@ -66,12 +68,20 @@ def make_blocks(scenario: Scenario, station: RcmStation) -> dict:
     reading_std = (reading_noise_std(s.sensor) if scatter is None
                    else noise_std_from_scatter(scatter, s.sensor))
     eta0 = s.instrument.eta0
+    d_ins0_W = est.estimate_at_rest(station.q0, tare, eta0)["d_ins_W"]
     blocks["selector"] = GammaCaseSelector(
         s.selector, period=period, min_lateral_force_N=s.estimator.min_lateral_force_N,
         tip_force_covariance_W=tip_force_noise_covariance(est, station.q0, eta0, reading_std),
-        eta0=eta0, d_ins0_W=est.estimate_at_rest(station.q0, tare, eta0)["d_ins_W"])
-    if s.filter.cutoff_hz > 0 and math.isfinite(s.filter.cutoff_hz):
-        blocks["filter"] = ForceLowPass(s.filter.cutoff_hz, period=period)
+        eta0=eta0, d_ins0_W=d_ins0_W)
+    fc = s.filter.cutoff_hz
+    if fc > 0 and math.isfinite(fc):
+        fc2 = fc
+        if s.filter.case2_noise_matched:  # the case-2 cutoff that keeps the case-1 noise
+            var = [lateral_variance(estimate_noise_covariance(est, station.q0, eta0, reading_std, part), d_ins0_W)
+                   for part in ("f_rcm_case1_W", "f_rcm_case2_W")]
+            fc2 = case2_cutoff_hz(fc, *var)
+        blocks["filter"] = (ForceLowPass(fc, period=period) if fc2 == fc
+                            else CaseLowPass(fc, fc2, period=period))
     blocks["rcm_law"] = make_law(s, station)
     if s.supervisor.enabled:
         blocks["supervisor"] = SafetySupervisor(s.supervisor, period=period)
@@ -176,6 +186,8 @@ class RcmController(Diagram):
             f_rcm_hat = out("selector", "f_rcm_hat_W")
             if "filter" in b:
                 c(f_rcm_hat, b["filter"].GetInputPort("f_in_W"))
+                if b["filter"].HasInputPort("case"):  # a cutoff per case
+                    c(out("selector", "case"), b["filter"].GetInputPort("case"))
                 f_rcm_hat = b["filter"].GetOutputPort("f_out_W")
         for name in ("ft_wrench_S", "robot_state", "robot_acceleration"):
             builder.ExportInput(inputs.GetInputPort(name), name)
