@@ -73,15 +73,17 @@ def pair_metrics(contact: dict, free: dict) -> dict:
     })
 
 
-def run_study(out_dir, noise: float = 1.0, seed: int = 0, laws=LAWS, tasks=TASKS, progress: bool = True):
+def run_study(out_dir, noise: float = 1.0, seed: int = 0, laws=LAWS, tasks=TASKS, progress: bool = True,
+              extra=()):
     """Every task with every law (and its twin); writes the JSON, the markdown table and
-    the figures into ``out_dir``. Returns the results dict."""
+    the figures into ``out_dir``. ``extra``: scenario overrides of every run (``--set``
+    form). Returns the results dict."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    results = {"noise_scale": noise, "seed": seed, "rows": []}
+    results = {"noise_scale": noise, "seed": seed, "overrides": list(extra), "rows": []}
     for key, stem, label in tasks:
         for law in laws:
-            contact, free, wall = run_pair(stem, law, noise, seed)
+            contact, free, wall = run_pair(stem, law, noise, seed, extra)
             row = {"task": key, "scenario": stem, "label": label, "law": law, "wall_s": wall,
                    **pair_metrics(contact, free)}
             results["rows"].append(row)
