@@ -12,6 +12,7 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from rcm_drake.control.estimator import RcmForceEstimator, estimate_noise_covariance
 from rcm_drake.control.force_filter import CaseLowPass, case2_cutoff_hz, lateral_variance
+from rcm_drake.core.checks import ScenarioError
 from rcm_drake.plant.robots import ROBOTS
 from rcm_drake.plant.station import RcmStation, StationConfig, make_control_plant
 from rcm_drake.scenario import DIAGRAMS_DIR, load_scenario, station_config
@@ -111,3 +112,5 @@ def test_the_controller_takes_one_cutoff_with_an_ideal_sensor_and_two_with_a_rea
     assert isinstance(real, CaseLowPass) and real.cutoff_hz == 20.0 and 4.0 < real.case2_cutoff_hz < 10.0
     assert isinstance(lowpass("sensor.enabled=false"), ForceLowPass)  # no noise: the C++ LinearSystem
     assert isinstance(lowpass("filter.case2_noise_matched=false"), ForceLowPass)
+    with pytest.raises(ScenarioError, match="filter.case2_noise_matched"):
+        load_scenario(DIAGRAMS_DIR / "compare_sine.yaml", ["filter.case2_noise_matched=2"])

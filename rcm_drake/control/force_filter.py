@@ -18,7 +18,7 @@ import math
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from rcm_drake.core.checks import sample_period
+from rcm_drake.core.checks import integer, sample_period
 from rcm_drake.core.tick_timing import controller_callback
 from rcm_drake.sensing.sensor_model import lowpass_alpha
 
@@ -61,6 +61,7 @@ class CaseLowPass(LeafSystem):
             if isinstance(fc, bool) or not isinstance(fc, (int, float)) or not (0 < fc < math.inf):
                 raise ValueError(f"{name} must be a finite number > 0 Hz, got {fc!r}")
         self.period = sample_period("period", period)
+        integer("size", size, 1)
         self.size = n = int(size)
         self.cutoff_hz, self.case2_cutoff_hz = float(cutoff_hz), float(case2_cutoff_hz)
         self.alpha = lowpass_alpha(self.cutoff_hz, self.period)

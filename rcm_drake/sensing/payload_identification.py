@@ -12,8 +12,8 @@ linear in theta = [m, m c (3), b_tau (3), b_f (3)]. Each pose gives 6 rows; the
 rows are weighted by the standard deviation of the pose's averaged reading
 (sigma_axis / sqrt(samples), sigma_axis the readings' measured scatter about their
 pose's mean, not the noise the sensor's configuration sets), so Cov(theta) =
-(A^T W A)^-1 is the noise's prediction of the parameter errors; c = (m c) / m with its covariance propagated
-to first order. At least 4 poses with gravity in 3 independent directions of S
+(A^T W A)^-1 is the noise's prediction of the parameter errors; c = (m c) / m with
+its covariance propagated to first order. At least 4 poses with gravity in 3 independent directions of S
 make theta identifiable (12 by default).
 
 Data: the simulated station at each pose at rest (the robot servoed there, no
