@@ -103,14 +103,15 @@ def test_the_matched_cutoff_gives_case_2_the_filtered_noise_of_case_1():
     assert var["f_rcm_case2_W"] / var["f_rcm_case1_W"] > 1.5 * filtered["f_rcm_case2_W"] / filtered["f_rcm_case1_W"]
 
 
-def test_the_controller_takes_one_cutoff_with_an_ideal_sensor_and_two_with_a_real_one():
+def test_the_controller_takes_one_cutoff_with_an_ideal_sensor_or_the_hybrid_law_and_two_else():
     def lowpass(*extra):
-        s = load_scenario(DIAGRAMS_DIR / "compare_sine.yaml", list(extra))
+        s = load_scenario(DIAGRAMS_DIR / "compare_sine.yaml", ["controller=adaptive", *extra])
         return make_blocks(s, RcmStation(station_config(s)))["filter"]
 
     real = lowpass()
     assert isinstance(real, CaseLowPass) and real.cutoff_hz == 20.0 and 4.0 < real.case2_cutoff_hz < 10.0
     assert isinstance(lowpass("sensor.enabled=false"), ForceLowPass)  # no noise: the C++ LinearSystem
     assert isinstance(lowpass("filter.case2_noise_matched=false"), ForceLowPass)
+    assert isinstance(lowpass("controller=hybrid"), ForceLowPass)  # the hybrid law declines it
     with pytest.raises(ScenarioError, match="filter.case2_noise_matched"):
         load_scenario(DIAGRAMS_DIR / "compare_sine.yaml", ["filter.case2_noise_matched=2"])

@@ -29,7 +29,8 @@ RUNS = {
     "nonfinite_burst": ("fault_nonfinite_burst", ["sensor.nonfinite_bursts=[{start_s: 0.3, duration_s: 0.05}]"]),
     "dropout": ("fault_sensor_dropout", ["sensor.dropouts=[{start_s: 0.3, duration_s: 0.2}]"]),
     # a tip contact: case 2, and the low-pass's case-2 cutoff (CaseLowPass in the blocks)
-    "tip_contact": ("compare_sine", ["external_forces=[{at: tip, force_W: [0.0, 2.0, 0.0], start_s: 0.2, "
+    "tip_contact": ("compare_sine", ["controller=adaptive",
+                                     "external_forces=[{at: tip, force_W: [0.0, 2.0, 0.0], start_s: 0.2, "
                                      "end_s: 0.5, ramp_s: 0.05}]"]),
     # the optional blocks left out: no low-pass, no supervisor
     "no_filter_no_supervisor": ("compare_sine", ["filter.cutoff_hz=0", "supervisor.enabled=false"]),

@@ -168,8 +168,8 @@ class FilterConfig:
     supervisor), :class:`ForceLowPass` (scenario key ``filter``). cutoff_hz (>= 0): 0 or
     .inf: no filter. ``case2_noise_matched`` (true): in case 2 the cutoff is lowered so
     that the filtered case-2 estimate keeps the case-1 estimate's noise
-    (rcm_drake.control.force_filter; the same cutoff with an ideal sensor); false: one
-    cutoff in both cases."""
+    (rcm_drake.control.force_filter; the same cutoff with an ideal sensor, or with a law
+    that declines it, as the hybrid law does); false: one cutoff in both cases."""
 
     cutoff_hz: float = 0.0
     case2_noise_matched: bool = True

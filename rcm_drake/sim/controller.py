@@ -73,16 +73,18 @@ def make_blocks(scenario: Scenario, station: RcmStation) -> dict:
         s.selector, period=period, min_lateral_force_N=s.estimator.min_lateral_force_N,
         tip_force_covariance_W=tip_force_noise_covariance(est, station.q0, eta0, reading_std),
         eta0=eta0, d_ins0_W=d_ins0_W)
+    law = make_law(s, station)
     fc = s.filter.cutoff_hz
     if fc > 0 and math.isfinite(fc):
         fc2 = fc
-        if s.filter.case2_noise_matched:  # the case-2 cutoff that keeps the case-1 noise
+        # the case-2 cutoff that keeps the case-1 noise, unless the law declines it
+        if s.filter.case2_noise_matched and getattr(law, "case2_noise_matched", True):
             var = [lateral_variance(estimate_noise_covariance(est, station.q0, eta0, reading_std, part), d_ins0_W)
                    for part in ("f_rcm_case1_W", "f_rcm_case2_W")]
             fc2 = case2_cutoff_hz(fc, *var)
         blocks["filter"] = (ForceLowPass(fc, period=period) if fc2 == fc
                             else CaseLowPass(fc, fc2, period=period))
-    blocks["rcm_law"] = make_law(s, station)
+    blocks["rcm_law"] = law
     if s.supervisor.enabled:
         blocks["supervisor"] = SafetySupervisor(s.supervisor, period=period)
     blocks["ik"] = AugmentedJacobianIK(plant, robot, station.q0, s.ik, s.gains,

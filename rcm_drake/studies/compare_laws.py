@@ -146,18 +146,24 @@ def _job(job):
     return job, m, (sig if keep else None)
 
 
-def compare_laws(out_dir, quick: bool = False, workers: int = 1) -> dict:
+def compare_laws(out_dir, quick: bool = False, workers: int = 1, observed_extra=()) -> dict:
     """Run the grid; write compare_laws.json, compare_laws.md, compare_rcm_error.png.
     ``workers`` > 1 runs the rows in that many processes (each row alone is the same
-    deterministic run: the results do not depend on the number of workers)."""
+    deterministic run: the results do not depend on the number of workers).
+    ``observed_extra``: scenario overrides (``--set`` form) of the observer's rows
+    (:data:`OBSERVED`) only, e.g. a hybrid-law setting."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     conditions = CONDITIONS[:1] if quick else CONDITIONS
     levels = (1.0,) if quick else NOISE_LEVELS
-    jobs = [(key, stem, noise, law, guess, (), key == "sine" and noise == 1.0)
+
+    def extra(law, *more):
+        return tuple(more) + (tuple(observed_extra) if law in OBSERVED else ())
+
+    jobs = [(key, stem, noise, law, guess, extra(law), key == "sine" and noise == 1.0)
             for key, stem, _ in conditions for noise in levels for law, guess in row_laws()]
     if not quick:
-        jobs += [("tip_contact", "compare_sine", 1.0, law, guess, (TIP_CONTACT,), False)
+        jobs += [("tip_contact", "compare_sine", 1.0, law, guess, extra(law, TIP_CONTACT), False)
                  for law, guess in row_laws()]
     labels = {key: label for key, _, label in CONDITIONS}
     done = {}
@@ -179,7 +185,7 @@ def compare_laws(out_dir, quick: bool = False, workers: int = 1) -> dict:
     fig = figure_rcm_error(figure_runs, "RCM error, sine 2 cm p-p 0.25 Hz, 1 x ATI Gamma noise")
     fig.savefig(out_dir / "compare_rcm_error.png")
     results = dict(quick=quick, rows=rows, extras=extras, figure="compare_rcm_error.png",
-                   guesses=list(GUESSES), oracle_tracker=PERFECT_TRACKER)
+                   guesses=list(GUESSES), oracle_tracker=PERFECT_TRACKER, observed_extra=list(observed_extra))
     results["spread"] = guess_spread(rows)
     results["targets"] = targets(results)
     (out_dir / "compare_laws.json").write_text(json.dumps(results, indent=1))
@@ -397,13 +403,23 @@ def run_comparison(out_dir, quick: bool = False, workers: int = 1) -> dict:
 
 
 def main(argv=None) -> int:
-    """``python -m rcm_drake.studies.compare_laws OUT_DIR [WORKERS]``: the full comparison
-    (as in ``rcm-drake bench``) alone, its rows in WORKERS processes (default 1)."""
+    """``python -m rcm_drake.studies.compare_laws OUT_DIR [WORKERS] [--observed-set KEY=VALUE ...]``:
+    the full comparison (as in ``rcm-drake bench``) alone, its rows in WORKERS processes
+    (default 1); ``--observed-set`` an override of the observer's rows only."""
     args = list(sys.argv[1:] if argv is None else argv)
+    observed = []
+    while "--observed-set" in args:
+        i = args.index("--observed-set")
+        if i + 1 >= len(args):
+            args = []
+            break
+        observed.append(args.pop(i + 1))
+        args.pop(i)
     if not 1 <= len(args) <= 2 or (len(args) == 2 and not args[1].isdigit()):
-        print("usage: python -m rcm_drake.studies.compare_laws OUT_DIR [WORKERS]", file=sys.stderr)
+        print("usage: python -m rcm_drake.studies.compare_laws OUT_DIR [WORKERS] [--observed-set KEY=VALUE ...]",
+              file=sys.stderr)
         return 2
-    results = compare_laws(args[0], False, int(args[1]) if len(args) == 2 else 1)
+    results = compare_laws(args[0], False, int(args[1]) if len(args) == 2 else 1, observed)
     print(comparison_markdown(results))
     return 0
 

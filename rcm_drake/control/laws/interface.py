@@ -17,7 +17,11 @@ A law is made by a factory ``(scenario, station) -> System`` named by the scenar
 - ``tracker_config`` (optional, a TrackerConfig or None): the law reads a trocar
   tracker with these settings (inputs ``x_trocar_measured_W``,
   ``v_trocar_measured_W``); the closed loop then adds one; ``tracker_setting``:
-  ``(field, allowed)`` naming the setting that asks for it, for error messages.
+  ``(field, allowed)`` naming the setting that asks for it, for error messages;
+- ``case2_noise_matched`` (optional, default True): whether the force low-pass before
+  the law lowers its cutoff in case 2 (``filter.case2_noise_matched``,
+  rcm_drake.control.force_filter); a law whose own estimator weighs the force's noise
+  says False, and keeps one cutoff in both cases.
 
 Its settings come from the scenario key ``law_settings`` (a mapping), loaded into the
 law's own dataclass with :func:`load_law_settings`; a factory decorated with

@@ -216,6 +216,10 @@ class HybridRcmLaw(Diagram):
         self.tracker_config = observer.tracker if observer.reads_tracker else None
         self.tracker_setting = ("law_settings.observer.tracker_fusion", "none")
         self.tracker_value = observer.config.tracker_fusion
+        #: one force low-pass cutoff in both cases: the observer's Kalman filter weighs
+        #: the force's noise itself, and a lower case-2 cutoff only adds lag it does not
+        #: model (tip contact at 1 x: 0.056 -> 0.070 mm during the contact with it)
+        self.case2_noise_matched = False
 
 
 def _validate(settings: HybridConfig, where: str, scenario) -> None:
