@@ -146,14 +146,10 @@ def _job(job):
     return job, m, (sig if keep else None)
 
 
-def compare_laws(out_dir, quick: bool = False, workers: int = 1, observed_extra=()) -> dict:
-    """Run the grid; write compare_laws.json, compare_laws.md, compare_rcm_error.png.
-    ``workers`` > 1 runs the rows in that many processes (each row alone is the same
-    deterministic run: the results do not depend on the number of workers).
-    ``observed_extra``: scenario overrides (``--set`` form) of the observer's rows
-    (:data:`OBSERVED`) only, e.g. a hybrid-law setting."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+def grid_jobs(quick: bool = False, observed_extra=()) -> list:
+    """The comparison's rows as jobs ``(condition, stem, noise, law, guess, overrides,
+    keep_signals)``: every condition x noise level x law row, and the tip contact's rows
+    (not ``quick``); ``observed_extra`` added to the observer's rows' overrides only."""
     conditions = CONDITIONS[:1] if quick else CONDITIONS
     levels = (1.0,) if quick else NOISE_LEVELS
 
@@ -165,6 +161,18 @@ def compare_laws(out_dir, quick: bool = False, workers: int = 1, observed_extra=
     if not quick:
         jobs += [("tip_contact", "compare_sine", 1.0, law, guess, extra(law, TIP_CONTACT), False)
                  for law, guess in row_laws()]
+    return jobs
+
+
+def compare_laws(out_dir, quick: bool = False, workers: int = 1, observed_extra=()) -> dict:
+    """Run the grid; write compare_laws.json, compare_laws.md, compare_rcm_error.png.
+    ``workers`` > 1 runs the rows in that many processes (each row alone is the same
+    deterministic run: the results do not depend on the number of workers).
+    ``observed_extra``: scenario overrides (``--set`` form) of the observer's rows
+    (:data:`OBSERVED`) only, e.g. a hybrid-law setting."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    jobs = grid_jobs(quick, observed_extra)
     labels = {key: label for key, _, label in CONDITIONS}
     done = {}
     for job, m, sig in _run_jobs(jobs, workers, quick):
