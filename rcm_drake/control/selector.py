@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from rcm_drake.control.equations import omega
 from rcm_drake.control.estimator import EstimatorConfig
 from rcm_drake.core.checks import bad, boolean, nonneg, positive, sample_period
 from rcm_drake.core.per_step import all_finite, declare_part_ports, sample_index
@@ -195,9 +196,7 @@ def gamma_informative_force(sigma_lateral_N: float, eta: float, tolerance: float
 def lateral_std(covariance_W, d_ins_W) -> float:
     """The largest standard deviation (N) of the tip-force estimate across the shaft:
     the square root of the largest eigenvalue of ``P Sigma P`` (P = I - n n^T)."""
-    n = np.asarray(d_ins_W, float)
-    n = n / np.linalg.norm(n)
-    P = np.eye(3) - np.outer(n, n)
+    P = np.eye(3) - omega(d_ins_W)
     return float(math.sqrt(max(np.linalg.eigvalsh(P @ np.asarray(covariance_W, float) @ P)[-1], 0.0)))
 
 

@@ -15,6 +15,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
+from rcm_drake.control import equations as rm
 from rcm_drake.control.estimator import RcmForceEstimator, payload_body_indices
 from rcm_drake.control.inputs import (
     ControllerInputsConfig,
@@ -246,8 +247,7 @@ def _estimate_error_at_start(s, station, est, m_true, c_true, b_true) -> dict:
         e.GetInputPort("robot_acceleration").FixValue(ctx, np.zeros(len(station.q0)))
         e.GetInputPort("eta").FixValue(ctx, [s.instrument.eta0])
         out[name] = {k: e.GetOutputPort(k).Eval(ctx).copy() for k in ("f_rcm_case1_W", "f_rcm_case2_W", "d_ins_W")}
-    n = out["true"]["d_ins_W"] / np.linalg.norm(out["true"]["d_ins_W"])
-    P = np.eye(3) - np.outer(n, n)
+    P = np.eye(3) - rm.omega(out["true"]["d_ins_W"])
     err1 = out["identified"]["f_rcm_case1_W"] - out["true"]["f_rcm_case1_W"]
     err2 = out["identified"]["f_rcm_case2_W"] - out["true"]["f_rcm_case2_W"]
     return dict(f_rcm_case1_error_N=float(np.linalg.norm(P @ err1)),
