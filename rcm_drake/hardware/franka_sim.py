@@ -37,6 +37,7 @@ import math
 import os
 import signal
 import sys
+import time
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from multiprocessing import resource_tracker, shared_memory
@@ -135,18 +136,28 @@ class SimRecord:
             a[sl[key]] = truth[key]
         a[0] = 2 * self._seq
 
-    def read(self):
-        """(message_id, ft_wrench_S (6), truth {name: 3}) of one consistent write."""
+    def read(self, timeout_s: float = 0.1):
+        """(message_id, ft_wrench_S (6), truth {name: 3}) of one consistent write. A
+        writer descheduled mid-write (a loaded machine) is waited for, yielding the CPU,
+        up to ``timeout_s`` of wall time."""
         a, sl = self.array, self.slices
-        for _ in range(100):
-            seq = a[0]
-            if seq % 2 == 0:
-                mid = a[sl["message_id"]][0]
-                ft = a[sl["ft_wrench_S"]].copy()
-                truth = {key: a[sl[key]].copy() for key in self.TRUTH}
-                if a[0] == seq:
-                    return mid, ft, truth
-        raise RuntimeError("franky-sim record: no consistent read (the writer is stuck mid-write)")
+        deadline = None
+        while True:
+            for _ in range(100):
+                seq = a[0]
+                if seq % 2 == 0:
+                    mid = a[sl["message_id"]][0]
+                    ft = a[sl["ft_wrench_S"]].copy()
+                    truth = {key: a[sl[key]].copy() for key in self.TRUTH}
+                    if a[0] == seq:
+                        return mid, ft, truth
+            now = time.monotonic()
+            if deadline is None:
+                deadline = now + timeout_s
+            elif now > deadline:
+                raise RuntimeError(f"franky-sim record: no consistent read in {timeout_s:g} s "
+                                   "(the writer is stuck mid-write)")
+            time.sleep(0)  # let the writer run
 
     def close(self) -> None:
         self.array = None
