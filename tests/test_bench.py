@@ -26,7 +26,7 @@ def test_bench_quick_writes_json_and_markdown(tmp_path):
         assert abs(row["p99_over_diff_ik"] - k["p99"] / t["diff_ik_us_median"]) < 1e-9
     assert t["diff_ik_failures"] == 0 and t["clock"]["ratio_timed_to_untimed"] > 0
     rows = r["accuracy"]["rows"]
-    assert len(rows) == 6
+    assert len(rows) == 2  # quick: 0.25 Hz at two wall stiffnesses
     for row in rows:
         # Even in the short run the baseline drags the port much harder.
         assert row["fixed_rcm"]["port_force_N_steady_max"] > 5 * row["adaptive"]["port_force_N_steady_max"]

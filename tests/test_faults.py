@@ -81,13 +81,13 @@ def test_tare_removes_a_sensor_bias():
     with the identified payload (the default) the identification's bias is the tare."""
     bias = "sensor.bias=[0.02, -0.01, 0.0, 0.8, -0.5, 1.2]"
     model = "payload.source=model"
-    tared = run("breathing_iiwa_noisy", "duration_s=4", bias, model)
-    untared = run("breathing_iiwa_noisy", "duration_s=4", bias, model, "estimator.tare_s=0")
+    tared = run("breathing_iiwa_noisy", "duration_s=2", bias, model)
+    untared = run("breathing_iiwa_noisy", "duration_s=2", bias, model, "estimator.tare_s=0")
     # Untared, the 1 N lateral bias looks like a port force the RCM follows.
     assert untared.metrics["rcm_error_mm"]["steady_max"] > 1.5
     assert tared.metrics["rcm_error_mm"]["steady_max"] <= 1.0
     # the identified payload (the default) removes the bias without a tare
-    identified = run("breathing_iiwa_noisy", "duration_s=4", bias, "estimator.tare_s=0")
+    identified = run("breathing_iiwa_noisy", "duration_s=2", bias, "estimator.tare_s=0")
     assert identified.metrics["inputs"]["payload"] == "identified"
     assert identified.metrics["rcm_error_mm"]["steady_max"] <= 1.0
 

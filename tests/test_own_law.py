@@ -78,6 +78,10 @@ def lab(tmp_path_factory):
     return folder
 
 
+#: the tests of the two runs share one xdist worker (loadgroup): the runs happen once
+SHARES_RUNS = pytest.mark.xdist_group("own_law_runs")
+
+
 @pytest.fixture(scope="module")
 def runs(lab):
     own = run_scenario(load_scenario(lab / "scenario.yaml", SHORT), figures=False, replay=False)
@@ -86,6 +90,7 @@ def runs(lab):
     return own, built_in
 
 
+@SHARES_RUNS
 def test_own_law_with_zero_deadband_is_the_papers_law(runs):
     own, built_in = runs
     for name in ("x_rcm_W", "q", "f_port_W"):
@@ -93,6 +98,7 @@ def test_own_law_with_zero_deadband_is_the_papers_law(runs):
     assert np.max(np.abs(built_in.signals["x_rcm_W"] - built_in.signals["x_rcm_W"][0])) > 1e-4
 
 
+@SHARES_RUNS
 def test_own_law_logs_its_own_output(runs):
     own, built_in = runs
     assert "f_lateral_N" in own.signals and "f_lateral_N" not in built_in.signals
@@ -106,6 +112,7 @@ def test_own_law_logs_its_own_output(runs):
     np.testing.assert_allclose(logged, f_lat, atol=1e-6)
 
 
+@SHARES_RUNS
 def test_deadband_leaves_more_force_on_the_port(lab, runs):
     _, built_in = runs
     s = load_scenario(lab / "scenario.yaml", SHORT + ["law_settings.deadband_N=0.3"])

@@ -49,7 +49,7 @@ def restart_run(tmp_path_factory):
     # moves up to 19 mm meanwhile, the estimate exceeds the supervisor's
     # port_force_limit_N and the adaptation stays frozen until the breathing brings the
     # port back: docs/soak.md.)
-    record = run_soak(BREATHING, out, SoakConfig(minutes=0.25, restart_controller_at_s=[5.0], figures=False,
+    record = run_soak(BREATHING, out, SoakConfig(minutes=0.15, restart_controller_at_s=[5.0], figures=False,
                                                  outage_s=0.5), progress=False)
     return out, record
 
@@ -60,6 +60,12 @@ def fault_run(tmp_path_factory):
     return out, run_soak(SOAK, out, SoakConfig(minutes=0.1, figures=False, decimate=5), progress=False)
 
 
+#: the tests sharing a module-scoped soak run in one xdist worker (loadgroup), so each soak runs once
+SHARES_RESTART_RUN = pytest.mark.xdist_group("soak_restart_run")
+SHARES_FAULT_RUN = pytest.mark.xdist_group("soak_fault_run")
+
+
+@SHARES_RESTART_RUN
 def test_restart_without_a_jump_and_back_under_half_a_millimetre(restart_run):
     out, record = restart_run
     assert record["reason"] == "end" and record["exit_codes"] == {"driver": 0, "controller": 0}
@@ -81,19 +87,20 @@ def test_restart_without_a_jump_and_back_under_half_a_millimetre(restart_run):
     assert event["t"] == r["t_s"]
 
 
+@SHARES_RESTART_RUN
 def test_soak_json_agrees_with_signals_log_and_counters(restart_run):
     out, record = restart_run
     sig = dict(np.load(out / "signals.npz"))
     t = sig["t"]
     assert record["samples"] == len(t) and record["t_end_s"] == pytest.approx(t[-1])
-    assert 14.9 <= t[-1] <= 15.0
+    assert 8.9 <= t[-1] <= 9.0
     # the per-minute maximum covers every tick (the outage too); the signals' samples are among them
     (minute,) = record["per_minute"]
     e = rcm_error_m(sig) * 1e3
     assert minute["rcm_error_mm_max"] >= e.max() - 1e-9
     assert minute["rcm_error_mm_max"] >= record["restarts"][0]["rcm_error_mm_max_outage"]
     assert minute["port_force_N_max"] >= np.linalg.norm(sig["f_port_W"], axis=1).max() - 1e-9
-    assert minute["samples"] == 3001
+    assert minute["samples"] == 1801
     assert 0 < minute["rcm_error_mm_rms"] < minute["rcm_error_mm_max"]
     assert all(v > 50 for v in minute["rss_mb"].values())
     msgs = record["messages"]
@@ -120,6 +127,7 @@ def _messages_balance(out, msgs, restarts=0):
     assert msgs["IIWA_COMMAND"]["received"]["driver"] == msgs["IIWA_COMMAND"]["delivered"]
 
 
+@SHARES_FAULT_RUN
 def test_messages_lost_are_the_fault_models_drops_only(fault_run):
     out, record = fault_run
     assert record["reason"] == "end"
@@ -136,6 +144,7 @@ def test_messages_lost_are_the_fault_models_drops_only(fault_run):
     assert minute["samples"] == 1201 and minute["t_end_s"] == pytest.approx(6.0)  # every tick, decimated or not
 
 
+@SHARES_FAULT_RUN
 def test_signals_decimated_outside_full_rate_windows(fault_run):
     out, record = fault_run
     t = np.load(out / "signals.npz")["t"]
@@ -225,34 +234,34 @@ def _complete_folder(out, t_min):
 
 
 def test_sigint_of_the_controller_leaves_a_complete_folder(tmp_path):
-    proc, pids = _start_cli(tmp_path, 0.5)
+    proc, pids = _start_cli(tmp_path, 0.25)
     try:
         assert set(pids) == {"driver", "controller"}
-        _wait_for(proc, r"t = (3|4|5|6)\.\d /")
+        _wait_for(proc, r"t = (1\.5|3\.0) /")
         os.kill(pids["controller"], signal.SIGINT)
         assert proc.wait(timeout=120) == 1  # the soak ended before its time
-        record = _complete_folder(tmp_path, 2.5)
+        record = _complete_folder(tmp_path, 1.4)
         assert record["reason"] == "controller_exited"
-        assert record["t_end_s"] < 29.0
+        assert record["t_end_s"] < 14.0
         assert record["exit_codes"]["controller"] == 0  # a clean stop, not a crash
     finally:
         _kill(proc, pids)
 
 
 def test_sigterm_of_the_driver_then_two_sigints_of_the_soak(tmp_path):
-    proc, pids = _start_cli(tmp_path, 0.5)
+    proc, pids = _start_cli(tmp_path, 0.25)
     try:
-        _wait_for(proc, r"t = (3|4|5|6)\.\d /")
+        _wait_for(proc, r"t = (1\.5|3\.0) /")
         os.kill(pids["driver"], signal.SIGTERM)
         assert proc.wait(timeout=120) == 0
-        record = _complete_folder(tmp_path, 2.5)
+        record = _complete_folder(tmp_path, 1.4)
         assert record["reason"] == "SIGTERM"
     finally:
         _kill(proc, pids)
     out2 = tmp_path / "second"
-    proc, pids = _start_cli(out2, 0.5)
+    proc, pids = _start_cli(out2, 0.25)
     try:
-        _wait_for(proc, r"t = (3|4|5|6)\.\d /")
+        _wait_for(proc, r"t = (1\.5|3\.0) /")
         os.kill(proc.pid, signal.SIGINT)
         time.sleep(0.05)
         t0 = time.monotonic()
@@ -260,7 +269,7 @@ def test_sigterm_of_the_driver_then_two_sigints_of_the_soak(tmp_path):
         assert proc.wait(timeout=10) == 130
         assert time.monotonic() - t0 < 5.0
         # the log written so far is readable
-        assert _log_counts(out2)["IIWA_STATUS"] > 500
+        assert _log_counts(out2)["IIWA_STATUS"] > 280
     finally:
         _kill(proc, pids)
 

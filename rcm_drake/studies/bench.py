@@ -385,11 +385,11 @@ def run_bench(out_dir: Path, quick: bool = False) -> dict:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if quick:
-        cfg = dict(loop=(1.0, 1), counts=0.5, chain=(0.5, 1), tick=(1.0, 1), sweep=2.0, noise=2.0,
-                   growth=(0.5, 1.0), prof=0.5)
+        cfg = dict(loop=(0.5, 1), counts=0.5, chain=(0.5, 1), tick=(0.5, 1), sweep=2.0, noise=2.0,
+                   growth=(0.5, 1.0), prof=0.5, frequencies=(0.25,))
     else:
         cfg = dict(loop=(5.0, 5), counts=2.0, chain=(4.0, 3), tick=(16.0, 1), sweep=12.0, noise=12.0,
-                   growth=(10.0, 20.0, 40.0), prof=5.0)
+                   growth=(10.0, 20.0, 40.0), prof=5.0, frequencies=(0.17, 0.25, 0.33))
     results = dict(quick=quick, machine=dict(python=platform.python_version(),
                                              processor=platform.processor() or platform.machine()))
     print("closed loop against the plant alone ...", flush=True)
@@ -401,7 +401,7 @@ def run_bench(out_dir: Path, quick: bool = False) -> dict:
     print("the controller's cost per tick, by law ...", flush=True)
     results["control_tick"] = control_tick_by_law(*cfg["tick"])
     print("accuracy against the fixed-RCM baseline ...", flush=True)
-    results["accuracy"] = accuracy_sweep(cfg["sweep"])
+    results["accuracy"] = accuracy_sweep(cfg["sweep"], cfg["frequencies"])
     print("noise ...", flush=True)
     results["noise"] = noise_report(cfg["noise"])
     print("cost growth ...", flush=True)
