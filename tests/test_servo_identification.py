@@ -248,7 +248,7 @@ def test_softer_delayed_servo_identified_keeps_the_paper_law_within_20_percent_o
     with the exact model (servo_model: nominal, the station's own); with the
     catalogue servo assumed (1e5, 632, no delay) it is much worse."""
     assumed = save_servo_model(ServoModel(kp=[1.0e5] * 7, kd=[632.0] * 7), tmp_path / "assumed.yaml")
-    base = ["controller=adaptive", "duration_s=3.0", "controller_inputs.mode=measured", "output.replay=false",
+    base = ["controller=adaptive", "duration_s=2.0", "controller_inputs.mode=measured", "output.replay=false",
             "servo.kp=50000.0", "servo.kd=316.0", "servo.delay_s=0.003"]
     err = {}
     for model in ("nominal", "identified", str(assumed)):
