@@ -42,7 +42,6 @@ from pydrake.systems.primitives import (
     ConstantVectorSource,
     Demultiplexer,
     PassThrough,
-    TrajectorySource,
 )
 
 from rcm_drake.control.estimator import payload_body_indices
@@ -53,11 +52,12 @@ from rcm_drake.lcm.messages import ft_vector
 from rcm_drake.plant import names
 from rcm_drake.plant.station import RcmStation, port_geometry
 from rcm_drake.scenario import station_config
-from rcm_drake.scenario.trajectories import tip_trajectory
+from rcm_drake.scenario.trajectories import is_windowed, tip_trajectory
 from rcm_drake.sim.closed_loop import LOGGED
 from rcm_drake.sim.controller import RcmController
 from rcm_drake.sim.identification import servo_model_for
 from rcm_drake.sim.signals import SignalLogger, signals_npz
+from rcm_drake.sim.source_windows import SourceWindows
 
 try:  # the optional extra: pip install 'rcm-drake[franka]'
     import pylibfranka
@@ -235,8 +235,10 @@ class FrankaController:
             builder, controller, s.controller_inputs, T, station, state.get_output_port(),
             servo_model=servo_model_for(s.controller_inputs, T, station))
         _, n_W, _, p_W_tip0 = port_geometry(station.config)
-        tip = systems["tip_source"] = builder.AddNamedSystem("tip_source", TrajectorySource(
-            tip_trajectory(s.tip_trajectory, p_W_tip0, n_W, s.duration_s), output_derivative_order=1))
+        self.windows = SourceWindows()  # a long run's tip path, a window at a time
+        tip = systems["tip_source"] = builder.AddNamedSystem("tip_source", self.windows.source(
+            lambda t0, t1: tip_trajectory(s.tip_trajectory, p_W_tip0, n_W, t1, t0), s.duration_s,
+            is_windowed(s.tip_trajectory.kind), output_derivative_order=1))
         tip_split = builder.AddNamedSystem("tip_demux", Demultiplexer([3, 3]))
         builder.Connect(tip.get_output_port(), tip_split.get_input_port())
         builder.Connect(tip_split.get_output_port(0), controller.GetInputPort("x_ins_desired_W"))
@@ -297,6 +299,7 @@ class FrankaController:
             self.context.SetTime(0.0)
             self.simulator.Initialize()
         elif k > 0:
+            self.windows.refresh(self.context.get_time())
             self.simulator.AdvanceTo(k * self.period)
         self.simulator.AdvancePendingEvents()
         self.k, self.t = k, k * self.period

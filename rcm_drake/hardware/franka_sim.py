@@ -49,7 +49,8 @@ from rcm_drake.plant import names
 from rcm_drake.plant.abdominal_wall import wall_force, wall_gains_at
 from rcm_drake.plant.station import RcmStation, port_geometry
 from rcm_drake.scenario import load_scenario, station_config
-from rcm_drake.scenario.trajectories import trocar_trajectory
+from rcm_drake.scenario.trajectories import is_windowed, trocar_trajectory
+from rcm_drake.sim.source_windows import SourceWindow
 
 try:  # the optional extra: pip install 'rcm-drake[franka]'
     import mujoco
@@ -231,7 +232,10 @@ class _Hooks:
         env = station.config.environment
         self.K0, self.B0, self.changes, self.c_seal = env.K_env, env.B_env, env.changes, env.seal_damping
         self.p_WP = port_geometry(station.config)[0]
-        self.trocar = trocar_trajectory(scenario.trocar_motion, scenario.duration_s)
+        motion = scenario.trocar_motion  # a long run's, a window at a time (sim.source_windows)
+        self.trocar_window = SourceWindow(lambda t0, t1: trocar_trajectory(motion, t1, t0),
+                                          scenario.duration_s, windowed=is_windowed(motion.kind))
+        self.trocar = self.trocar_window.trajectory
         self.trocar_rate = self.trocar.derivative(1)
         self.vel = np.zeros(6)
         self.messages = 0  # the id of the next state message (libfranka's clock)
@@ -260,6 +264,8 @@ class _Hooks:
         if server is None or not server.udp_connected:
             self.messages = 0
         t = self._t()
+        if (trocar := self.trocar_window.advance(t)) is not None:
+            self.trocar, self.trocar_rate = trocar, trocar.derivative(1)
         p_WT = self.p_WP + self.trocar.value(t).ravel()
         v_WT = self.trocar_rate.value(t).ravel() if t > 0 else np.zeros(3)
         mujoco.mj_kinematics(m, d)

@@ -45,7 +45,7 @@ from pydrake.manipulation import IiwaCommandSender, IiwaControlMode, IiwaStatusR
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, TriggerType
 from pydrake.systems.lcm import LcmPublisherSystem, _Serializer_
-from pydrake.systems.primitives import Demultiplexer, Multiplexer, TrajectorySource
+from pydrake.systems.primitives import Demultiplexer, Multiplexer
 
 from rcm_drake.control.inputs import connect_derived_acceleration
 from rcm_drake.control.laws import REGISTRY
@@ -56,11 +56,12 @@ from rcm_drake.lcm.links import faulty_publisher
 from rcm_drake.lcm.messages import FtReceiver, SignalReceiver, SignalSender, status_problem
 from rcm_drake.plant.station import RcmStation, port_geometry
 from rcm_drake.scenario import ScenarioError, station_config
-from rcm_drake.scenario.trajectories import tip_trajectory
+from rcm_drake.scenario.trajectories import is_windowed, tip_trajectory
 from rcm_drake.sim.closed_loop import LOGGED
 from rcm_drake.sim.controller import RcmController
 from rcm_drake.sim.identification import servo_model_for
 from rcm_drake.sim.signals import SignalLogger
+from rcm_drake.sim.source_windows import SourceWindows
 
 __all__ = ["LcmController", "ControllerStartError", "TELEMETRY_PORTS"]
 
@@ -191,8 +192,10 @@ class LcmController:
         builder.Connect(accel_out, hold.u_input)
         builder.Connect(hold.y_output, controller.GetInputPort("robot_acceleration"))
         _, n_W, _, p_W_tip0 = port_geometry(station.config)
-        tip = systems["tip_source"] = builder.AddNamedSystem("tip_source", TrajectorySource(
-            tip_trajectory(s.tip_trajectory, p_W_tip0, n_W, s.duration_s), output_derivative_order=1))
+        self.windows = SourceWindows()  # a long run's tip path, a window at a time
+        tip = systems["tip_source"] = builder.AddNamedSystem("tip_source", self.windows.source(
+            lambda t0, t1: tip_trajectory(s.tip_trajectory, p_W_tip0, n_W, t1, t0), s.duration_s,
+            is_windowed(s.tip_trajectory.kind), output_derivative_order=1))
         tip_split = builder.AddNamedSystem("tip_demux", Demultiplexer([3, 3]))
         builder.Connect(tip.get_output_port(), tip_split.get_input_port())
         builder.Connect(tip_split.get_output_port(0), controller.GetInputPort("x_ins_desired_W"))
@@ -476,6 +479,7 @@ class LcmController:
     def _advance_untimed(self, k: int):
         t = k * self.period
         if k > 0:
+            self.windows.refresh(self.context.get_time())
             self.simulator.AdvanceTo(t)
         self.counts["ticks_advanced"] += k - max(self.k, 0) if self.k >= 0 else 1
         self.k, self.t = k, t

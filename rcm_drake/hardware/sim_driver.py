@@ -141,7 +141,7 @@ class SimDriver:
 
         builder = DiagramBuilder()
         station = self.station = builder.AddNamedSystem("station", RcmStation(station_config(s)))
-        add_sources(builder, station, s)
+        _, self.windows = add_sources(builder, station, s)
         n = self.n = len(station.q0)
         systems = {"station": station}
         plant = station.control_plant
@@ -317,6 +317,7 @@ class SimDriver:
         self.command_guard.tick()
         t = self.status_time(self.k)
         if t > self.t:
+            self.windows.refresh(self.t)  # a long run's trocar motion, a window at a time
             self.simulator.AdvanceTo(t)
         self.t = t
         for pub, pc in zip(self.publishers, self._pub_contexts):

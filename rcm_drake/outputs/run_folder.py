@@ -55,6 +55,8 @@ def simulate(loop: ClosedLoop, progress: bool = False):
     context = simulator.get_mutable_context()
     duration = loop.scenario.duration_s
     chunk = max(duration / 50, 0.1)
+    if loop.windows is not None:  # a long run's time functions are re-sampled as it goes
+        chunk = min(chunk, loop.windows.max_advance_s)
     # One clock over the run (its first tick's outputs are computed by Initialize).
     with loop.tick_clock.running() if loop.tick_clock is not None else nullcontext():
         simulator.Initialize()
@@ -62,6 +64,8 @@ def simulate(loop: ClosedLoop, progress: bool = False):
         t = 0.0
         last_report = -1
         while t < duration - 1e-12:
+            if loop.windows is not None:
+                loop.windows.refresh(t)
             t = min(t + chunk, duration)
             simulator.AdvanceTo(t)
             if progress:

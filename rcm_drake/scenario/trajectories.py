@@ -1,6 +1,7 @@
 """The scenario's time functions (trocar motion, desired tip path, scripted
 forces): their configs, as closed-form numpy functions, and as Drake trajectories
 so that the per-step path evaluates them in C++ (``TrajectorySource``)."""
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -231,19 +232,27 @@ def external_force(forces: list[ExternalForceConfig], t: float):
     return out["tip"], out["port"]
 
 
-def _sample_hermite(fn, duration):
-    t = np.arange(0.0, duration + 2 * KNOT_DT, KNOT_DT)
+def knot_times(t_end: float, t_start: float = 0.0):
+    """The knots of the one grid every sampled time function uses, ``k KNOT_DT``:
+    from the last one at or before ``t_start`` to past ``t_end`` (the same floats
+    whatever the window, so a window's segments are those of the whole run's)."""
+    k0 = int(math.floor(t_start / KNOT_DT + 1e-9))
+    return KNOT_DT * np.arange(k0, int(math.ceil((t_end + 2 * KNOT_DT) / KNOT_DT)))
+
+
+def _sample_hermite(fn, duration, t_start=0.0):
+    t = knot_times(duration, t_start)
     pv = [fn(ti) for ti in t]
     p = np.array([x[0] for x in pv]).T
     v = np.array([x[1] for x in pv]).T
     return PiecewisePolynomial.CubicHermite(t, p, v)
 
 
-def trocar_trajectory(m: TrocarMotionConfig, duration: float) -> PiecewisePolynomial:
-    """The trocar's displacement (3) as a trajectory (the TrajectorySource adds its
-    rate). ``recorded``: piecewise linear through the file's rows (shifted by
-    start_s), held after the last one; the others: cubic Hermite knots every KNOT_DT
-    with exact rates."""
+def trocar_trajectory(m: TrocarMotionConfig, duration: float, t_start: float = 0.0) -> PiecewisePolynomial:
+    """The trocar's displacement (3) as a trajectory over [t_start, duration] (the
+    TrajectorySource adds its rate). ``recorded``: piecewise linear through the file's
+    rows (shifted by start_s), held after the last one, whatever the window; the
+    others: cubic Hermite knots every KNOT_DT (:func:`knot_times`) with exact rates."""
     if m.kind == "recorded":
         t_rec, d_rec = read_recorded_csv(m.file)
         t, d = m.start_s + t_rec, d_rec
@@ -252,11 +261,24 @@ def trocar_trajectory(m: TrocarMotionConfig, duration: float) -> PiecewisePolyno
         end = max(duration, t[-1]) + 2 * KNOT_DT
         t, d = np.append(t, end), np.vstack((d, d[-1]))
         return PiecewisePolynomial.FirstOrderHold(t, d.T)
-    return _sample_hermite(lambda t: trocar_displacement(m, t), duration)
+    return _sample_hermite(lambda t: trocar_displacement(m, t), duration, t_start)
 
 
-def tip_trajectory(tt: TipTrajectoryConfig, p_W_tip0, n_W, duration) -> PiecewisePolynomial:
-    return _sample_hermite(lambda t: tip_path(tt, p_W_tip0, n_W, t), duration)
+def tip_trajectory(tt: TipTrajectoryConfig, p_W_tip0, n_W, duration, t_start: float = 0.0) -> PiecewisePolynomial:
+    """The desired tip path ([p], 3) over [t_start, duration]: cubic Hermite knots
+    every KNOT_DT with exact rates; ``hold``, a constant, as two knots."""
+    if tt.kind == "hold":
+        p0 = np.asarray(p_W_tip0, float).reshape(3, 1)
+        t = knot_times(duration)[[0, -1]]
+        return PiecewisePolynomial.CubicHermite(t, np.hstack((p0, p0)), np.zeros((3, 2)))
+    return _sample_hermite(lambda t: tip_path(tt, p_W_tip0, n_W, t), duration, t_start)
+
+
+def is_windowed(kind: str) -> bool:
+    """Whether a time function of this kind is sampled a window at a time on a long
+    run (:mod:`rcm_drake.sim.source_windows`): the sampled kinds; not ``recorded``
+    (the file's rows) nor ``hold`` (two knots), whose size does not grow with the run."""
+    return kind not in ("recorded", "hold")
 
 
 def force_trajectory(forces: list[ExternalForceConfig], duration) -> PiecewisePolynomial:

@@ -19,13 +19,14 @@ from rcm_drake.core.tick_timing import TickClock
 from rcm_drake.plant.robots import robot_label
 from rcm_drake.plant.station import RcmStation, port_geometry
 from rcm_drake.scenario import Scenario, station_config
-from rcm_drake.scenario.trajectories import force_trajectory, tip_trajectory, trocar_trajectory
+from rcm_drake.scenario.trajectories import force_trajectory, is_windowed, tip_trajectory, trocar_trajectory
 from rcm_drake.sensing.sensor_model import FtSensorModel
 from rcm_drake.sensing.trocar_tracker import TrocarTracker
 from rcm_drake.sim.controller import RcmController
 from rcm_drake.sim.identification import servo_model_for
 from rcm_drake.sim.live_view import add_live_view
 from rcm_drake.sim.signals import SignalLogger
+from rcm_drake.sim.source_windows import SourceWindows
 
 
 @dataclass
@@ -47,6 +48,9 @@ class ClosedLoop:
     #: The controller's per-tick cost (rcm_drake.core.tick_timing.TickClock): a run
     #: simulates inside ``tick_clock.running()``; None without a controller.
     tick_clock: TickClock | None = None
+    #: The sampled time functions' windows (sim.source_windows): the loop that
+    #: advances the simulator refreshes them.
+    windows: SourceWindows | None = None
 
 
 def seed_context(system, root_context: Context, seed: int) -> None:
@@ -101,15 +105,18 @@ LOGGED.update({name: ("tracker", name) for name in TRACKER_SIGNALS})
 def add_sources(builder: DiagramBuilder, station: RcmStation, scenario: Scenario):
     """The scenario's time functions as C++ TrajectorySources: the trocar's
     desired motion and the scripted forces into the station. Returns the
-    desired tip path source ([p; v], 6)."""
+    desired tip path source ([p; v], 6) and the sources' windows (a run longer
+    than a window re-samples them as it goes: :mod:`rcm_drake.sim.source_windows`)."""
     s = scenario
     duration = s.duration_s
     _, n_W, _, p_W_tip0 = port_geometry(station.config)
-    tip_src = builder.AddNamedSystem("tip_source", TrajectorySource(
-        tip_trajectory(s.tip_trajectory, p_W_tip0, n_W, duration),
-        output_derivative_order=1))
-    trocar_src = builder.AddNamedSystem("trocar_source", TrajectorySource(
-        trocar_trajectory(s.trocar_motion, duration), output_derivative_order=1))
+    windows = SourceWindows()
+    tip_src = builder.AddNamedSystem("tip_source", windows.source(
+        lambda t0, t1: tip_trajectory(s.tip_trajectory, p_W_tip0, n_W, t1, t0),
+        duration, is_windowed(s.tip_trajectory.kind), output_derivative_order=1))
+    trocar_src = builder.AddNamedSystem("trocar_source", windows.source(
+        lambda t0, t1: trocar_trajectory(s.trocar_motion, t1, t0),
+        duration, is_windowed(s.trocar_motion.kind), output_derivative_order=1))
     builder.Connect(trocar_src.get_output_port(), station.GetInputPort("trocar_desired_state"))
     if s.external_forces:
         force_src = TrajectorySource(force_trajectory(s.external_forces, duration))
@@ -117,7 +124,7 @@ def add_sources(builder: DiagramBuilder, station: RcmStation, scenario: Scenario
         force_src = ConstantVectorSource(np.zeros(6))
     builder.AddNamedSystem("force_source", force_src)
     builder.Connect(force_src.get_output_port(), station.GetInputPort("external_force_W"))
-    return tip_src
+    return tip_src, windows
 
 
 def build_closed_loop(scenario: Scenario, log: bool = True, meshcat=None) -> ClosedLoop:
@@ -149,7 +156,7 @@ def build_closed_loop(scenario: Scenario, log: bool = True, meshcat=None) -> Clo
         builder.Connect(station.GetOutputPort("ft_wrench_S"), controller.GetInputPort("ft_wrench_S"))
     builder.Connect(controller.GetOutputPort("robot_desired_state"),
                     station.GetInputPort("robot_desired_state"))
-    tip_src = add_sources(builder, station, s)
+    tip_src, windows = add_sources(builder, station, s)
     tip_demux = builder.AddNamedSystem("tip_demux", Demultiplexer([3, 3]))
     builder.Connect(tip_src.get_output_port(), tip_demux.get_input_port())
     builder.Connect(tip_demux.get_output_port(0), controller.GetInputPort("x_ins_desired_W"))
@@ -195,7 +202,7 @@ def build_closed_loop(scenario: Scenario, log: bool = True, meshcat=None) -> Clo
     diagram.set_name(f"rcm_closed_loop_{robot_label(s.robot)}_{s.controller}")
     return ClosedLoop(diagram=diagram, station=station, blocks=blocks,
                       loggers=loggers, scenario=s, initializers=initializers, servo_model=servo_model,
-                      tick_clock=tick_clock_for(s))
+                      tick_clock=tick_clock_for(s), windows=windows)
 
 
 def tick_clock_for(scenario: Scenario) -> TickClock:
@@ -210,11 +217,11 @@ def build_plant_only(scenario: Scenario) -> ClosedLoop:
     start pose): the reference for what the control chain costs."""
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", RcmStation(station_config(scenario)))
-    add_sources(builder, station, scenario)
+    _, windows = add_sources(builder, station, scenario)
     hold = builder.AddNamedSystem("hold_q0", ConstantVectorSource(
         np.concatenate([station.q0, np.zeros(len(station.q0))])))
     builder.Connect(hold.get_output_port(), station.GetInputPort("robot_desired_state"))
     diagram = builder.Build()
     diagram.set_name(f"rcm_plant_only_{robot_label(scenario.robot)}")
     return ClosedLoop(diagram=diagram, station=station, blocks={}, loggers={},
-                      scenario=scenario)
+                      scenario=scenario, windows=windows)
