@@ -15,7 +15,9 @@ from rcm_drake.scenario.trajectories import (
     KNOT_DT,
     TipTrajectoryConfig,
     TrocarMotionConfig,
+    tip_knots,
     tip_trajectory,
+    trocar_knots,
     trocar_trajectory,
 )
 from rcm_drake.sim.closed_loop import build_closed_loop
@@ -25,9 +27,9 @@ BREATHING = TrocarMotionConfig(kind="breathing_heartbeat", amplitude_m=0.01, fre
                                direction_W=[0.0, 0.3, 1.0], start_s=0.2)
 CIRCLE = TipTrajectoryConfig(kind="circle", radius_m=0.01, period_s=1.3, start_s=0.1)
 P0, N = np.array([0.5, 0.1, 0.3]), np.array([0.0, 0.0, -1.0])
-MAKERS = {
-    "trocar": lambda t0, t1: trocar_trajectory(BREATHING, t1, t0),
-    "tip": lambda t0, t1: tip_trajectory(CIRCLE, P0, N, t1, t0),
+FUNCTIONS = {  # the knot function and the whole run's trajectory
+    "trocar": (trocar_knots(BREATHING), lambda d: trocar_trajectory(BREATHING, d)),
+    "tip": (tip_knots(CIRCLE, P0, N), lambda d: tip_trajectory(CIRCLE, P0, N, d)),
 }
 
 
@@ -46,17 +48,38 @@ def _logged(source, duration, period, windows=None):
     return log.FindLog(simulator.get_context()).data()
 
 
-@pytest.mark.parametrize("name", sorted(MAKERS))
-def test_a_windowed_source_gives_the_whole_runs_values_to_the_bit(name):
+@pytest.mark.parametrize("name", sorted(FUNCTIONS))
+@pytest.mark.parametrize("prefetch", [0, 2])
+def test_a_windowed_source_gives_the_whole_runs_values_to_the_bit(name, prefetch):
+    """Positions and rates at every 5 ms sample, re-sampled every 0.25 to 0.5 s; with
+    ``prefetch`` (a controller's) no call samples more than that many knots."""
     duration, period = 4.0, 0.005
-    whole = TrajectorySource(MAKERS[name](0.0, duration), output_derivative_order=1)
-    windows = SourceWindows(window_s=0.5)
-    windowed = windows.source(MAKERS[name], duration, output_derivative_order=1)
-    a, b = _logged(whole, duration, period), _logged(windowed, duration, period, windows)
+    knot, whole = FUNCTIONS[name]
+    calls = []
+
+    def counted(t):
+        calls[-1] += 1
+        return knot(t)
+
+    source = TrajectorySource(whole(duration), output_derivative_order=1)
+    windows = SourceWindows(window_s=0.5, prefetch_knots=prefetch)
+    calls.append(0)
+    windowed = windows.source(counted, None, duration, output_derivative_order=1)
+    refresh = windows.refresh
+
+    def refresh_counted(t):
+        calls.append(0)
+        return refresh(t)
+    windows.refresh = refresh_counted
+    a, b = _logged(source, duration, period), _logged(windowed, duration, period, windows)
     assert a.shape == b.shape and np.ptp(a[:3], axis=1).max() > 5e-3  # it moves
-    np.testing.assert_array_equal(a, b)  # positions and rates, every sample
-    assert windows.refreshes >= 12  # every quarter to half window
+    np.testing.assert_array_equal(a, b)
+    assert windows.refreshes >= 7  # every quarter to half window
     assert windows.segments <= 0.5 / KNOT_DT + 3  # a window's knots, not the run's
+    if prefetch:
+        assert max(calls[1:]) <= prefetch  # each window built from knots sampled ahead
+    else:
+        assert max(calls[1:]) >= 0.25 / KNOT_DT  # each window sampled when it is built
 
 
 def test_the_size_held_does_not_grow_with_the_run():

@@ -52,7 +52,7 @@ from rcm_drake.lcm.messages import ft_vector
 from rcm_drake.plant import names
 from rcm_drake.plant.station import RcmStation, port_geometry
 from rcm_drake.scenario import station_config
-from rcm_drake.scenario.trajectories import is_windowed, tip_trajectory
+from rcm_drake.scenario.trajectories import tip_knots, tip_trajectory
 from rcm_drake.sim.closed_loop import LOGGED
 from rcm_drake.sim.controller import RcmController
 from rcm_drake.sim.identification import servo_model_for
@@ -235,10 +235,11 @@ class FrankaController:
             builder, controller, s.controller_inputs, T, station, state.get_output_port(),
             servo_model=servo_model_for(s.controller_inputs, T, station))
         _, n_W, _, p_W_tip0 = port_geometry(station.config)
-        self.windows = SourceWindows()  # a long run's tip path, a window at a time
+        # a long run's tip path a short window at a time, its knots sampled ahead a few per tick
+        self.windows, tt = SourceWindows.realtime(), s.tip_trajectory
         tip = systems["tip_source"] = builder.AddNamedSystem("tip_source", self.windows.source(
-            lambda t0, t1: tip_trajectory(s.tip_trajectory, p_W_tip0, n_W, t1, t0), s.duration_s,
-            is_windowed(s.tip_trajectory.kind), output_derivative_order=1))
+            tip_knots(tt, p_W_tip0, n_W), lambda: tip_trajectory(tt, p_W_tip0, n_W, s.duration_s),
+            s.duration_s, output_derivative_order=1))
         tip_split = builder.AddNamedSystem("tip_demux", Demultiplexer([3, 3]))
         builder.Connect(tip.get_output_port(), tip_split.get_input_port())
         builder.Connect(tip_split.get_output_port(0), controller.GetInputPort("x_ins_desired_W"))

@@ -49,8 +49,8 @@ from rcm_drake.plant import names
 from rcm_drake.plant.abdominal_wall import wall_force, wall_gains_at
 from rcm_drake.plant.station import RcmStation, port_geometry
 from rcm_drake.scenario import load_scenario, station_config
-from rcm_drake.scenario.trajectories import is_windowed, trocar_trajectory
-from rcm_drake.sim.source_windows import SourceWindow
+from rcm_drake.scenario.trajectories import trocar_knots, trocar_trajectory
+from rcm_drake.sim.source_windows import SourceWindows
 
 try:  # the optional extra: pip install 'rcm-drake[franka]'
     import mujoco
@@ -233,8 +233,8 @@ class _Hooks:
         self.K0, self.B0, self.changes, self.c_seal = env.K_env, env.B_env, env.changes, env.seal_damping
         self.p_WP = port_geometry(station.config)[0]
         motion = scenario.trocar_motion  # a long run's, a window at a time (sim.source_windows)
-        self.trocar_window = SourceWindow(lambda t0, t1: trocar_trajectory(motion, t1, t0),
-                                          scenario.duration_s, windowed=is_windowed(motion.kind))
+        self.trocar_window = SourceWindows().window(
+            trocar_knots(motion), lambda: trocar_trajectory(motion, scenario.duration_s), scenario.duration_s)
         self.trocar = self.trocar_window.trajectory
         self.trocar_rate = self.trocar.derivative(1)
         self.vel = np.zeros(6)

@@ -240,19 +240,24 @@ def knot_times(t_end: float, t_start: float = 0.0):
     return KNOT_DT * np.arange(k0, int(math.ceil((t_end + 2 * KNOT_DT) / KNOT_DT)))
 
 
-def _sample_hermite(fn, duration, t_start=0.0):
-    t = knot_times(duration, t_start)
-    pv = [fn(ti) for ti in t]
+def hermite_through(t, pv) -> PiecewisePolynomial:
+    """The cubic Hermite trajectory through knots ``t`` with values and rates ``pv``
+    (a list of ``(p, v)``, one per knot)."""
     p = np.array([x[0] for x in pv]).T
     v = np.array([x[1] for x in pv]).T
     return PiecewisePolynomial.CubicHermite(t, p, v)
 
 
-def trocar_trajectory(m: TrocarMotionConfig, duration: float, t_start: float = 0.0) -> PiecewisePolynomial:
-    """The trocar's displacement (3) as a trajectory over [t_start, duration] (the
-    TrajectorySource adds its rate). ``recorded``: piecewise linear through the file's
-    rows (shifted by start_s), held after the last one, whatever the window; the
-    others: cubic Hermite knots every KNOT_DT (:func:`knot_times`) with exact rates."""
+def _sample_hermite(fn, duration):
+    t = knot_times(duration)
+    return hermite_through(t, [fn(ti) for ti in t])
+
+
+def trocar_trajectory(m: TrocarMotionConfig, duration: float) -> PiecewisePolynomial:
+    """The trocar's displacement (3) as a trajectory (the TrajectorySource adds its
+    rate). ``recorded``: piecewise linear through the file's rows (shifted by
+    start_s), held after the last one; the others: cubic Hermite knots every KNOT_DT
+    (:func:`knot_times`) with exact rates."""
     if m.kind == "recorded":
         t_rec, d_rec = read_recorded_csv(m.file)
         t, d = m.start_s + t_rec, d_rec
@@ -261,24 +266,29 @@ def trocar_trajectory(m: TrocarMotionConfig, duration: float, t_start: float = 0
         end = max(duration, t[-1]) + 2 * KNOT_DT
         t, d = np.append(t, end), np.vstack((d, d[-1]))
         return PiecewisePolynomial.FirstOrderHold(t, d.T)
-    return _sample_hermite(lambda t: trocar_displacement(m, t), duration, t_start)
+    return _sample_hermite(lambda t: trocar_displacement(m, t), duration)
 
 
-def tip_trajectory(tt: TipTrajectoryConfig, p_W_tip0, n_W, duration, t_start: float = 0.0) -> PiecewisePolynomial:
-    """The desired tip path ([p], 3) over [t_start, duration]: cubic Hermite knots
-    every KNOT_DT with exact rates; ``hold``, a constant, as two knots."""
+def tip_trajectory(tt: TipTrajectoryConfig, p_W_tip0, n_W, duration) -> PiecewisePolynomial:
+    """The desired tip path ([p], 3): cubic Hermite knots every KNOT_DT with exact
+    rates; ``hold``, a constant, as two knots."""
     if tt.kind == "hold":
         p0 = np.asarray(p_W_tip0, float).reshape(3, 1)
         t = knot_times(duration)[[0, -1]]
         return PiecewisePolynomial.CubicHermite(t, np.hstack((p0, p0)), np.zeros((3, 2)))
-    return _sample_hermite(lambda t: tip_path(tt, p_W_tip0, n_W, t), duration, t_start)
+    return _sample_hermite(lambda t: tip_path(tt, p_W_tip0, n_W, t), duration)
 
 
-def is_windowed(kind: str) -> bool:
-    """Whether a time function of this kind is sampled a window at a time on a long
-    run (:mod:`rcm_drake.sim.source_windows`): the sampled kinds; not ``recorded``
-    (the file's rows) nor ``hold`` (two knots), whose size does not grow with the run."""
-    return kind not in ("recorded", "hold")
+def trocar_knots(m: TrocarMotionConfig):
+    """The function a long run samples a window at a time (:mod:`rcm_drake.sim.source_windows`):
+    ``t -> (d, d_dot)`` on the knot grid; None for ``recorded`` (the file's rows, whose
+    size does not grow with the run)."""
+    return None if m.kind == "recorded" else (lambda t: trocar_displacement(m, t))
+
+
+def tip_knots(tt: TipTrajectoryConfig, p_W_tip0, n_W):
+    """As :func:`trocar_knots` for the tip path; None for ``hold`` (two knots)."""
+    return None if tt.kind == "hold" else (lambda t: tip_path(tt, p_W_tip0, n_W, t))
 
 
 def force_trajectory(forces: list[ExternalForceConfig], duration) -> PiecewisePolynomial:

@@ -19,7 +19,13 @@ from rcm_drake.core.tick_timing import TickClock
 from rcm_drake.plant.robots import robot_label
 from rcm_drake.plant.station import RcmStation, port_geometry
 from rcm_drake.scenario import Scenario, station_config
-from rcm_drake.scenario.trajectories import force_trajectory, is_windowed, tip_trajectory, trocar_trajectory
+from rcm_drake.scenario.trajectories import (
+    force_trajectory,
+    tip_knots,
+    tip_trajectory,
+    trocar_knots,
+    trocar_trajectory,
+)
 from rcm_drake.sensing.sensor_model import FtSensorModel
 from rcm_drake.sensing.trocar_tracker import TrocarTracker
 from rcm_drake.sim.controller import RcmController
@@ -111,12 +117,12 @@ def add_sources(builder: DiagramBuilder, station: RcmStation, scenario: Scenario
     duration = s.duration_s
     _, n_W, _, p_W_tip0 = port_geometry(station.config)
     windows = SourceWindows()
+    tt, m = s.tip_trajectory, s.trocar_motion
     tip_src = builder.AddNamedSystem("tip_source", windows.source(
-        lambda t0, t1: tip_trajectory(s.tip_trajectory, p_W_tip0, n_W, t1, t0),
-        duration, is_windowed(s.tip_trajectory.kind), output_derivative_order=1))
+        tip_knots(tt, p_W_tip0, n_W), lambda: tip_trajectory(tt, p_W_tip0, n_W, duration), duration,
+        output_derivative_order=1))
     trocar_src = builder.AddNamedSystem("trocar_source", windows.source(
-        lambda t0, t1: trocar_trajectory(s.trocar_motion, t1, t0),
-        duration, is_windowed(s.trocar_motion.kind), output_derivative_order=1))
+        trocar_knots(m), lambda: trocar_trajectory(m, duration), duration, output_derivative_order=1))
     builder.Connect(trocar_src.get_output_port(), station.GetInputPort("trocar_desired_state"))
     if s.external_forces:
         force_src = TrajectorySource(force_trajectory(s.external_forces, duration))
