@@ -31,7 +31,7 @@ def test_bench_quick_writes_json_and_markdown(tmp_path):
         # Even in the short run the baseline drags the port much harder.
         assert row["fixed_rcm"]["port_force_N_steady_max"] > 5 * row["adaptive"]["port_force_N_steady_max"]
     noise = r["noise"]["rows"]
-    assert [row["noise_scale"] for row in noise] == [0.0, 1.0, 3.0, 10.0]
+    assert [row["noise_scale"] for row in noise] == [0.0, 3.0]  # quick: two of the four levels
     assert all(0.0 <= row["wrong_case_fraction"] <= 1.0 for row in noise)
     assert len(r["cost_growth"]["rows"]) == 2
     assert r["profile"]["rows"]

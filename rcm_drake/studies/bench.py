@@ -386,10 +386,11 @@ def run_bench(out_dir: Path, quick: bool = False) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     if quick:
         cfg = dict(loop=(0.5, 1), counts=0.5, chain=(0.5, 1), tick=(0.5, 1), sweep=2.0, noise=2.0,
-                   growth=(0.5, 1.0), prof=0.5, frequencies=(0.25,))
+                   growth=(0.5, 1.0), prof=0.5, frequencies=(0.25,), levels=(0.0, 3.0))
     else:
         cfg = dict(loop=(5.0, 5), counts=2.0, chain=(4.0, 3), tick=(16.0, 1), sweep=12.0, noise=12.0,
-                   growth=(10.0, 20.0, 40.0), prof=5.0, frequencies=(0.17, 0.25, 0.33))
+                   growth=(10.0, 20.0, 40.0), prof=5.0, frequencies=(0.17, 0.25, 0.33),
+                   levels=(0.0, 1.0, 3.0, 10.0))
     results = dict(quick=quick, machine=dict(python=platform.python_version(),
                                              processor=platform.processor() or platform.machine()))
     print("closed loop against the plant alone ...", flush=True)
@@ -403,7 +404,7 @@ def run_bench(out_dir: Path, quick: bool = False) -> dict:
     print("accuracy against the fixed-RCM baseline ...", flush=True)
     results["accuracy"] = accuracy_sweep(cfg["sweep"], cfg["frequencies"])
     print("noise ...", flush=True)
-    results["noise"] = noise_report(cfg["noise"])
+    results["noise"] = noise_report(cfg["noise"], cfg["levels"])
     print("cost growth ...", flush=True)
     results["cost_growth"] = cost_growth(cfg["growth"])
     print("profile ...", flush=True)
