@@ -31,7 +31,8 @@ INPUTS = dict(
     v_trocar_measured_W=np.array([0.01, -0.002, 0.003]))
 OBS = dict(x_trocar_hat_W=np.array([0.5515, 0.0015, 0.2985]),
            v_trocar_hat_W=np.array([0.012, 0.001, -0.004]), x_excitation_W=np.array([8e-6, -5e-6, 1e-6]),
-           v_excitation_W=np.array([1e-4, 3e-4, 0.0]), observer_status=np.zeros(len(OBSERVER_STATUS_NAMES)))
+           v_excitation_W=np.array([1e-4, 3e-4, 0.0]), observer_status=np.zeros(len(OBSERVER_STATUS_NAMES)),
+           K_env_hat=np.array([612.0]))  # the wall identified (not the first guess): the hybrid law proper
 
 
 def _eval(system, values):
@@ -94,6 +95,7 @@ def test_the_fallback_until_identified_is_the_papers_law_with_the_excitation():
     law = HybridLaw(0.1, config)
     inputs = {**INPUTS, **OBS, "trocar_position_variance": np.array([1e-12, 1e-12])}
     guess = config.observer.K_env_initial
+    assert guess != OBS["K_env_hat"][0]
     v = _eval(law, {**inputs, "K_env_hat": np.array([guess])})
     n = INPUTS["d_ins_W"] / np.linalg.norm(INPUTS["d_ins_W"])
     u = 0.1 * INPUTS["f_rcm_hat_W"] + OBS["v_excitation_W"]
@@ -159,7 +161,13 @@ def test_the_laws_have_the_interface():
 
 
 # --- closed loop, shortened runs ---------------------------------------------------
-def _run(controller, noise=1.0, duration=3.0, extra=()):
+#: The closed-loop comparisons' length: the hybrid law is the paper's until its first
+#: wall identification is accepted (law_settings.fallback_until_identified; 2.17 s on the
+#: sine at 1 x), so the steady window (the second half) starts after it.
+COMPARED_S = 5.0
+
+
+def _run(controller, noise=1.0, duration=COMPARED_S, extra=()):
     s = load_scenario(SINE, [f"controller={controller}", f"sensor.noise_scale={noise}",
                              f"duration_s={duration}", "output.replay=false", *extra])
     r = run_scenario(s, figures=False, replay=False)
@@ -191,7 +199,7 @@ def test_hybrid_meets_the_lateral_targets_at_1x_gamma_noise(hybrid_1x, paper_1x)
     # the observer's trocar estimate against the true trocar (lateral), and K_env
     n = M.shaft_axis(sig["x_ee_W"], sig["x_ins_W"])
     est = np.linalg.norm(M.lateral(sig["x_trocar_hat_W"] - sig["x_trocar_W"], n), axis=1)
-    assert np.max(est[sig["t"] > 1.5]) < 0.05e-3
+    assert np.max(est[sig["t"] > COMPARED_S / 2]) < 0.05e-3  # the steady window
     assert c["K_env"]["final"] < 0.1
 
 
@@ -208,16 +216,16 @@ def test_hybrid_at_3x_noise_no_worse_than_the_paper_at_1x(paper_1x):
 def test_stiffness_guessed_wrong_by_two_never_worse_than_the_paper(factor, paper_1x):
     """The comparison's protocol: the observer's first guess of the wall, stiffness and
     damping alike, at half and at twice the truth (compare_laws.GUESSES)."""
-    _, h, _ = _run("hybrid", duration=2.5, extra=guess_overrides("compare_sine", factor))
+    _, h, _ = _run("hybrid", extra=guess_overrides("compare_sine", factor))
     _, p, _ = paper_1x
     assert h["rcm_error_mm"]["steady_max"] <= p["rcm_error_mm"]["steady_max"]
     assert h["lateral_port_force_N"]["steady_max"] <= p["lateral_port_force_N"]["steady_max"]
 
 
 def test_tip_contact_is_case_2_and_does_not_move_the_rcm():
-    force = ("external_forces=[{at: tip, force_W: [0.0, 2.0, 0.0], start_s: 1.5, end_s: 3.5, "
-             "ramp_s: 0.1}]")
-    sig, c, _ = _run("hybrid", duration=4.0, extra=[force])
+    force = ("external_forces=[{at: tip, force_W: [0.0, 2.0, 0.0], start_s: 3.0, end_s: 5.0, "
+             "ramp_s: 0.1}]")  # after the first identification (the hybrid law proper)
+    sig, c, _ = _run("hybrid", duration=5.5, extra=[force])
     contact = M.contact_mask(sig)
     assert np.mean(sig["case"][contact] == 2) > 0.9
     assert c["contact"]["rcm_error_mm_max"] <= 0.1, c["contact"]

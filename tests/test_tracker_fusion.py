@@ -197,7 +197,7 @@ def test_hybrid_with_a_tracker_keeps_the_rcm_point_at_the_port():
     shaft): steady peak |x_rcm - x_trocar| <= 0.3 mm, with the lateral targets kept;
     every figure from the logged signals (true trocar, true port force)."""
     s = load_scenario(DIAGRAMS_DIR / "compare_sine_tracked.yaml",
-                      ["duration_s=4.0", "output.replay=false"])
+                      ["duration_s=5.0", "output.replay=false"])
     r = run_scenario(s, figures=False, replay=False)
     c = M.comparison_metrics(r.signals)
     assert r.metrics["nan_free"]

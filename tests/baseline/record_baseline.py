@@ -43,7 +43,8 @@ MEASURED_DEFAULT_DURATION = 1.0
 #: file; the observer's only for the files whose law has one).
 LEGACY_OVERRIDES = ["controller_inputs.mode=ideal", "payload.source=model",
                     "ik.hold_rcm_along_shaft=false", "supervisor.rate_limit_across_shaft=false"]
-LEGACY_OBSERVER_OVERRIDES = ["law_settings.observer.K_env_initial=500.0",
+LEGACY_OBSERVER_OVERRIDES = ["law_settings.fallback_until_identified=false",
+                             "law_settings.observer.K_env_initial=500.0",
                              "law_settings.observer.B_env_initial=5.0"]
 FILES = {False: "figures.json", True: "figures_measured.json"}
 

@@ -77,8 +77,9 @@ class HybridConfig:
     axial: bool = True  # the axial term on/off
     #: while the observer's K_env estimate is still its first guess (no identification
     #: accepted yet), act as the paper's law plus the identification's excitation,
-    #: (I - n n^T)(K_adm f_rcm_hat + v_exc) (docs/hybrid.md)
-    fallback_until_identified: bool = False
+    #: (I - n n^T)(K_adm f_rcm_hat + v_exc): a wrong first guess cannot make the loop
+    #: ring (docs/hybrid.md); false: the hybrid law from the first sample
+    fallback_until_identified: bool = True
     observer: ObserverConfig = field(default_factory=ObserverConfig)
     tracker: Optional[TrackerConfig] = None
 
