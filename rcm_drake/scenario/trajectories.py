@@ -237,7 +237,12 @@ def knot_times(t_end: float, t_start: float = 0.0):
     from the last one at or before ``t_start`` to past ``t_end`` (the same floats
     whatever the window, so a window's segments are those of the whole run's)."""
     k0 = int(math.floor(t_start / KNOT_DT + 1e-9))
-    return KNOT_DT * np.arange(k0, int(math.ceil((t_end + 2 * KNOT_DT) / KNOT_DT)))
+    return KNOT_DT * np.arange(k0, _knots_to(t_end))
+
+
+def _knots_to(t_end: float) -> int:
+    """One past the index of the last knot of a run of ``t_end`` s."""
+    return int(math.ceil((t_end + 2 * KNOT_DT) / KNOT_DT))
 
 
 def hermite_through(t, pv) -> PiecewisePolynomial:
@@ -274,7 +279,7 @@ def tip_trajectory(tt: TipTrajectoryConfig, p_W_tip0, n_W, duration) -> Piecewis
     rates; ``hold``, a constant, as two knots."""
     if tt.kind == "hold":
         p0 = np.asarray(p_W_tip0, float).reshape(3, 1)
-        t = knot_times(duration)[[0, -1]]
+        t = KNOT_DT * np.array([0, _knots_to(duration) - 1])  # the whole run's first and last knots
         return PiecewisePolynomial.CubicHermite(t, np.hstack((p0, p0)), np.zeros((3, 2)))
     return _sample_hermite(lambda t: tip_path(tt, p_W_tip0, n_W, t), duration)
 
