@@ -172,7 +172,7 @@ def tip_test_step(present: bool, S_on: float, S_off: float, llr: float, h: float
 def gamma_rule(case: int, gamma_hat: float, eta: float, up: float, down: float) -> int:
     """The paper's criterion with hysteresis: ``e = |gamma_hat - eta|``; from case 1 to
     2 above ``up``, from 2 to 1 below ``down``, else the case kept."""
-    e = abs(gamma_hat - eta)
+    e = abs(float(gamma_hat) - float(eta))  # Python floats: a huge finite input gives inf, no warning
     if case == 1 and e > up:
         return 2
     if case == 2 and e < down:
