@@ -24,7 +24,7 @@ from rcm_drake.plant import names
 
 __all__ = ["EstimatorConfig", "validate_estimator_config", "RcmForceEstimator", "ESTIMATE_PARTS",
            "ESTIMATE_LAYOUT", "ESTIMATE_SIZE", "payload_body_indices", "robot_velocity_columns",
-           "estimate_noise_covariance", "tip_force_noise_covariance", "held_estimate"]
+           "estimate_noise_covariance", "tip_force_noise_covariance", "lateral_covariance", "held_estimate"]
 
 #: The estimate, part by part: output port name -> size. Each part is an output
 #: port and a discrete-state group (its last finite value).
@@ -505,6 +505,13 @@ def tip_force_noise_covariance(estimator: RcmForceEstimator, q, eta, reading_std
     ``f_ins_case2_W`` (:func:`estimate_noise_covariance`; ``reading_std_S`` e.g. the
     noise measured at rest, rcm_drake.sensing.sensor_model.noise_std_from_scatter)."""
     return estimate_noise_covariance(estimator, q, eta, reading_std_S, "f_ins_case2_W")
+
+
+def lateral_covariance(covariance_W, d_ins_W) -> np.ndarray:
+    """A force estimate's covariance (3 x 3, N^2, world) across the shaft: ``P Sigma P``,
+    ``P = I - Omega`` (eq. ``eqn:Omega_proj``)."""
+    P = np.eye(3) - rm.omega(d_ins_W)
+    return P @ np.asarray(covariance_W, dtype=float) @ P
 
 
 def held_estimate(estimate, held) -> list:

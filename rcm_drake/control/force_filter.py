@@ -18,7 +18,7 @@ import math
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from rcm_drake.control.equations import omega
+from rcm_drake.control.estimator import lateral_covariance
 from rcm_drake.core.checks import integer, sample_period
 from rcm_drake.core.tick_timing import controller_callback
 from rcm_drake.sensing.sensor_model import lowpass_alpha
@@ -29,8 +29,7 @@ __all__ = ["case2_cutoff_hz", "lateral_variance", "CaseLowPass"]
 def lateral_variance(covariance_W, d_ins_W) -> float:
     """The variance (N^2) of a force estimate across the shaft, summed over the two
     lateral directions: ``trace(P Sigma P)``, ``P = I - n n^T``."""
-    P = np.eye(3) - omega(d_ins_W)
-    return float(np.trace(P @ np.asarray(covariance_W, float) @ P))
+    return float(np.trace(lateral_covariance(covariance_W, d_ins_W)))
 
 
 def case2_cutoff_hz(cutoff_hz: float, var_case1: float, var_case2: float) -> float:

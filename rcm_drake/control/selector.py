@@ -29,8 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from rcm_drake.control.equations import omega
-from rcm_drake.control.estimator import EstimatorConfig
+from rcm_drake.control.estimator import EstimatorConfig, lateral_covariance
 from rcm_drake.core.checks import bad, boolean, nonneg, positive, sample_period
 from rcm_drake.core.per_step import all_finite, declare_part_ports, sample_index
 from rcm_drake.core.tick_timing import controller_callback
@@ -196,8 +195,7 @@ def gamma_informative_force(sigma_lateral_N: float, eta: float, tolerance: float
 def lateral_std(covariance_W, d_ins_W) -> float:
     """The largest standard deviation (N) of the tip-force estimate across the shaft:
     the square root of the largest eigenvalue of ``P Sigma P`` (P = I - n n^T)."""
-    P = np.eye(3) - omega(d_ins_W)
-    return float(math.sqrt(max(np.linalg.eigvalsh(P @ np.asarray(covariance_W, float) @ P)[-1], 0.0)))
+    return float(math.sqrt(max(np.linalg.eigvalsh(lateral_covariance(covariance_W, d_ins_W))[-1], 0.0)))
 
 
 def tip_test_parameters(covariance_W, model_error_N: float, min_tip_force_N: float):
